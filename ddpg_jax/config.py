@@ -1,0 +1,207 @@
+"""The trainer's configuration: static fields fixed at trace time, sweepable fields traced.
+
+The split is the contract between a config and the compiled program:
+
+* **static** fields set shapes, sizes, counts and code paths (network sizes, batch size,
+  buffer size, step counts, the noise process, the environment). Changing one means
+  a new compile, so they cannot differ across a population.
+* **sweepable** fields are float32 scalars passed into the program as data
+  (:class:`HParams`). A population may give every member its own value, and
+  ``jax.vmap`` trains them all in one compile.
+
+Defaults are the report's Table I (``../shared/seed/ddpg_report.txt``): actor lr 1e-4,
+critic lr 1e-3, two hidden layers of 256, Adam, gamma 0.99, tau 1e-2, batch 128,
+replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from typing import Any, Callable, NamedTuple
+
+import jax.numpy as jnp
+
+ENV_NAMES = ("MountainCarContinuous-v0", "Swimmer-v5", "Pendulum-v1")
+"""Environments known by name; ``gymnax:<id>`` and ``brax:<name>`` reach the rest."""
+
+NOISE_KINDS = ("ou", "gaussian", "epsilon", "coloured", "none")
+ACTIVATIONS = ("relu", "leaky_relu", "tanh")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be trained; the message says which field and why."""
+
+
+def _static(default: Any, doc: str, check: Callable[[Any], str | None] | None = None):
+    return dataclasses.field(default=default, metadata={"doc": doc, "sweepable": False, "check": check})
+
+
+def _sweepable(default: float, doc: str, check: Callable[[float], str | None] | None = None):
+    return dataclasses.field(default=default, metadata={"doc": doc, "sweepable": True, "check": check})
+
+
+# Range checks return an error message, or None when the value is fine.
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _unit_open_closed(v):
+    return None if 0 < v <= 1 else "must be in (0, 1]"
+
+
+def _unit_closed(v):
+    return None if 0 <= v <= 1 else "must be in [0, 1]"
+
+
+def _one_of(choices):
+    def check(v):
+        if v in choices:
+            return None
+        close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        return f"must be one of {', '.join(map(repr, choices))}{hint}"
+
+    return check
+
+
+def _env_name(v):
+    if not isinstance(v, str):
+        return "must be a string"
+    if v in ENV_NAMES or v.startswith(("gymnax:", "brax:")):
+        return None
+    return _one_of(ENV_NAMES)(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
+
+
+def _hidden(v):
+    if not (isinstance(v, tuple) and len(v) >= 1 and all(isinstance(h, int) and h > 0 for h in v)):
+        return "must be a non-empty tuple of positive ints, e.g. (256, 256)"
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything that defines a DDPG run. See the module docstring for static vs sweepable."""
+
+    # ---- environment (static) ----
+    env: str = _static("MountainCarContinuous-v0", "environment: MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1, gymnax:<id> or brax:<name>", _env_name)
+    num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
+    max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
+
+    # ---- schedule (static) ----
+    total_steps: int = _static(100_000, "environment steps per agent, summed over its num_envs envs", _positive)
+    learning_starts: int = _static(128, "environment steps before the first update (the buffer must hold a batch)", _non_negative)
+    random_steps: int = _static(0, "environment steps of uniformly random actions at the start (warm-up)", _non_negative)
+    updates_per_step: int = _static(1, "gradient updates per vectorised environment step", _positive)
+    eval_every: int = _static(5_000, "environment steps between deterministic evaluations; also the progress/checkpoint chunk", _positive)
+    eval_episodes: int = _static(5, "deterministic (noise-free) episodes per evaluation", _positive)
+
+    # ---- networks and replay (static) ----
+    hidden_sizes: tuple = _static((256, 256), "hidden layer widths of both actor and critic", _hidden)
+    activation: str = _static("relu", "hidden activation: relu, leaky_relu (the report's Fig. 12) or tanh", _one_of(ACTIVATIONS))
+    batch_size: int = _static(128, "minibatch size of each update", _positive)
+    buffer_size: int = _static(50_000, "replay buffer capacity in transitions", _positive)
+    noise: str = _static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", _one_of(NOISE_KINDS))
+    members_per_chunk: int = _static(0, "train at most this many members at once (0: all); larger populations run in chunks", _non_negative)
+
+    # ---- optimisation (sweepable) ----
+    actor_lr: float = _sweepable(1e-4, "Adam learning rate of the actor", _positive)
+    critic_lr: float = _sweepable(1e-3, "Adam learning rate of the critic", _positive)
+    gamma: float = _sweepable(0.99, "discount factor", _unit_closed)
+    tau: float = _sweepable(1e-2, "Polyak rate of the target networks: target <- tau*online + (1-tau)*target", _unit_open_closed)
+    reward_scale: float = _sweepable(1.0, "multiplies rewards stored in the buffer (not the reported returns)", _positive)
+
+    # ---- exploration (sweepable) ----
+    ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to (the report's Table I: 0.1)")
+    ou_theta: float = _sweepable(0.25, "OU mean-reversion rate per step, in (0, 2)", lambda v: None if 0 < v < 2 else "must be in (0, 2)")
+    ou_max_sigma: float = _sweepable(0.3, "OU noise scale at the start of the decay", _non_negative)
+    ou_min_sigma: float = _sweepable(0.3, "OU noise scale after decay_period steps", _non_negative)
+    ou_decay_period: float = _sweepable(100_000.0, "steps over which OU sigma decays linearly from max to min", _positive)
+    gaussian_sigma: float = _sweepable(0.1, "std of Gaussian noise, and of coloured noise", _non_negative)
+    epsilon: float = _sweepable(0.1, "probability of a uniformly random action (noise='epsilon')", _unit_closed)
+    colour_beta: float = _sweepable(1.0, "coloured-noise exponent: PSD ~ 1/f^beta (0 white, 1 pink, 2 red)", lambda v: None if 0 <= v <= 4 else "must be in [0, 4]")
+
+    def __post_init__(self):
+        errors = [f"{name}={getattr(self, name)!r}: {msg}" for name, msg in _field_errors(self)]
+        if self.batch_size > self.buffer_size:
+            errors.append(f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}")
+        if self.buffer_size % self.num_envs:
+            errors.append(f"buffer_size={self.buffer_size} must be a multiple of num_envs={self.num_envs}")
+        if self.eval_every % self.num_envs:
+            errors.append(f"eval_every={self.eval_every} must be a multiple of num_envs={self.num_envs}")
+        if self.total_steps % self.eval_every:
+            errors.append(f"total_steps={self.total_steps} must be a multiple of eval_every={self.eval_every}")
+        if errors:
+            raise ConfigError("; ".join(errors))
+
+    # ---- derived quantities ----
+    @property
+    def iterations(self) -> int:
+        """Vectorised environment steps per agent (each steps num_envs envs)."""
+        return self.total_steps // self.num_envs
+
+    @property
+    def num_chunks(self) -> int:
+        return self.total_steps // self.eval_every
+
+    @property
+    def chunk_iterations(self) -> int:
+        return self.eval_every // self.num_envs
+
+    def hparams(self) -> "HParams":
+        """The sweepable fields as float32 scalars, the traced input of the program."""
+        return HParams(**{name: jnp.float32(getattr(self, name)) for name in SWEEPABLE_FIELDS})
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["hidden_sizes"] = list(self.hidden_sizes)
+        return d
+
+
+def _field_errors(config: Config):
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        expected = type(f.default)
+        if expected is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+            object.__setattr__(config, f.name, value)
+        if expected is tuple and isinstance(value, list):
+            value = tuple(value)
+            object.__setattr__(config, f.name, value)
+        if isinstance(value, bool) and expected is not bool or not isinstance(value, expected):
+            yield f.name, f"must be of type {expected.__name__}, got {type(value).__name__}"
+            continue
+        check = f.metadata.get("check")
+        msg = check(value) if check else None
+        if msg:
+            yield f.name, msg
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(Config)}
+SWEEPABLE_FIELDS = tuple(name for name, f in FIELDS.items() if f.metadata["sweepable"])
+STATIC_FIELDS = tuple(name for name, f in FIELDS.items() if not f.metadata["sweepable"])
+
+HParams = NamedTuple("HParams", [(name, Any) for name in SWEEPABLE_FIELDS])
+HParams.__doc__ = """The sweepable fields of :class:`Config` as traced float32 arrays.
+
+A single agent holds scalars; a population holds arrays with a leading member axis."""
+
+
+def check_field_name(name: str) -> None:
+    """Raise :class:`ConfigError` for a name that is not a field, suggesting the closest."""
+    if name in FIELDS:
+        return
+    close = difflib.get_close_matches(name, list(FIELDS), n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ConfigError(f"unknown config field {name!r}{hint}")
+
+
+def field_doc(name: str) -> str:
+    return FIELDS[name].metadata["doc"]

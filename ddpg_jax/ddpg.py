@@ -1,0 +1,103 @@
+"""The DDPG update: critic regression, actor ascent, Polyak targets. Pure functions.
+
+Per minibatch (Lillicrap et al., 2016; the report's Fig. 3):
+
+    y        = reward_scale * r + gamma * (1 - terminated) * Q'(s', mu'(s'))
+    L_critic = mean (Q(s, a) - y)^2
+    L_actor  = -mean Q(s, mu(s))                 # with the freshly updated critic
+    target   <- tau * online + (1 - tau) * target
+
+Only termination stops the bootstrap: a truncated episode (time limit) still has a
+future, so its transition bootstraps from the true final observation.
+
+Learning rates are sweepable, so the optimisers are ``optax.inject_hyperparams(adam)``:
+the rate lives in the optimiser state, one per member of a population.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from ddpg_jax.buffer import Transition
+from ddpg_jax.config import HParams
+
+
+class AgentState(NamedTuple):
+    actor: Any
+    critic: Any
+    target_actor: Any
+    target_critic: Any
+    actor_opt: Any
+    critic_opt: Any
+
+
+class UpdateMetrics(NamedTuple):
+    critic_loss: jax.Array
+    actor_loss: jax.Array
+    q_mean: jax.Array
+
+
+def make_optimizer():
+    """Adam whose learning rate is a traced hyperparameter (set at init from HParams)."""
+    return optax.inject_hyperparams(optax.adam)(learning_rate=1e-3)
+
+
+def init_agent(key: jax.Array, actor_net, critic_net, obs_dim: int, action_dim: int, hp: HParams) -> AgentState:
+    k_actor, k_critic = jax.random.split(key)
+    obs = jnp.zeros((obs_dim,), jnp.float32)
+    act = jnp.zeros((action_dim,), jnp.float32)
+    actor = actor_net.init(k_actor, obs)
+    critic = critic_net.init(k_critic, obs, act)
+    opt = make_optimizer()
+    actor_opt = opt.init(actor)
+    critic_opt = opt.init(critic)
+    actor_opt.hyperparams["learning_rate"] = jnp.asarray(hp.actor_lr, jnp.float32)
+    critic_opt.hyperparams["learning_rate"] = jnp.asarray(hp.critic_lr, jnp.float32)
+    return AgentState(actor, critic, actor, critic, actor_opt, critic_opt)
+
+
+def td_target(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_net) -> jax.Array:
+    next_action = actor_net.apply(agent.target_actor, batch.next_obs)
+    next_q = critic_net.apply(agent.target_critic, batch.next_obs, next_action)
+    return hp.reward_scale * batch.reward + hp.gamma * (1.0 - batch.terminated) * next_q
+
+
+def critic_loss(critic_params, agent: AgentState, batch: Transition, target: jax.Array, critic_net):
+    q = critic_net.apply(critic_params, batch.obs, batch.action)
+    return jnp.mean((q - target) ** 2), q
+
+
+def actor_loss(actor_params, critic_params, batch: Transition, actor_net, critic_net):
+    return -jnp.mean(critic_net.apply(critic_params, batch.obs, actor_net.apply(actor_params, batch.obs)))
+
+
+def polyak(online, target, tau):
+    return jax.tree.map(lambda o, t: tau * o + (1.0 - tau) * t, online, target)
+
+
+def update(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_net) -> tuple[AgentState, UpdateMetrics]:
+    """One DDPG step on one minibatch."""
+    opt = make_optimizer()
+    target = jax.lax.stop_gradient(td_target(agent, batch, hp, actor_net, critic_net))
+
+    (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critic, agent, batch, target, critic_net)
+    c_updates, critic_opt = opt.update(c_grads, agent.critic_opt, agent.critic)
+    critic = optax.apply_updates(agent.critic, c_updates)
+
+    a_loss, a_grads = jax.value_and_grad(actor_loss)(agent.actor, critic, batch, actor_net, critic_net)
+    a_updates, actor_opt = opt.update(a_grads, agent.actor_opt, agent.actor)
+    actor = optax.apply_updates(agent.actor, a_updates)
+
+    agent = AgentState(
+        actor=actor,
+        critic=critic,
+        target_actor=polyak(actor, agent.target_actor, hp.tau),
+        target_critic=polyak(critic, agent.target_critic, hp.tau),
+        actor_opt=actor_opt,
+        critic_opt=critic_opt,
+    )
+    return agent, UpdateMetrics(critic_loss=c_loss, actor_loss=a_loss, q_mean=jnp.mean(q))

@@ -1,0 +1,110 @@
+"""Populations: a sweep of sweepable values times seeds, as arrays with a member axis.
+
+A *sweep* maps sweepable field names to lists of values. ``mode="grid"`` takes their
+Cartesian product (theta x sigma x ...); ``mode="zip"`` pairs the i-th values of every
+list. Each combination is trained with ``seeds`` seeds, so the population has
+``combinations * seeds`` members, ordered combination-major: member ``k`` is
+combination ``k // seeds`` with seed ``base_seed + k % seeds``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Mapping, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.config import FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, HParams, check_field_name
+
+
+@dataclasses.dataclass(frozen=True)
+class Population:
+    """The members of a run: their hyperparameters, seeds, and which combination each is."""
+
+    hparams: HParams  # each field [P] float32
+    seeds: np.ndarray  # [P] int
+    combination: np.ndarray  # [P] index into ``combinations``
+    combinations: list  # [C] dicts of the swept values
+    swept: tuple  # names of the swept fields, in sweep order
+
+    @property
+    def size(self) -> int:
+        return int(self.seeds.shape[0])
+
+    def member_table(self) -> list[dict]:
+        """One dict per member: id, combination, seed and the swept values."""
+        return [
+            {"member": k, "combination": int(c), "seed": int(s), **self.combinations[int(c)]}
+            for k, (c, s) in enumerate(zip(self.combination, self.seeds))
+        ]
+
+    def select(self, members: Sequence[int]) -> "Population":
+        idx = np.asarray(members)
+        return dataclasses.replace(
+            self,
+            hparams=HParams(*(jnp.asarray(np.asarray(v)[idx]) for v in self.hparams)),
+            seeds=self.seeds[idx],
+            combination=self.combination[idx],
+        )
+
+
+def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "grid") -> None:
+    """Raise :class:`ConfigError` for anything a sweep cannot do."""
+    if mode not in ("grid", "zip"):
+        raise ConfigError(f"sweep mode must be 'grid' or 'zip', got {mode!r}")
+    lengths = set()
+    for name, values in sweep.items():
+        check_field_name(name)
+        if name not in SWEEPABLE_FIELDS:
+            raise ConfigError(
+                f"cannot sweep {name!r}: it is a static field (it fixes shapes or code paths); "
+                f"sweepable fields are {', '.join(SWEEPABLE_FIELDS)}"
+            )
+        if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) == 0:
+            raise ConfigError(f"sweep[{name!r}] must be a non-empty list of numbers")
+        for v in values:
+            # Each value must make a valid config on its own: the same range checks apply.
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"sweep[{name!r}] value {v!r} must be a number")
+            config.replace(**{name: float(v)})
+        lengths.add(len(values))
+    if mode == "zip" and len(lengths) > 1:
+        raise ConfigError(f"sweep mode 'zip' needs lists of equal length, got lengths {sorted(lengths)}")
+
+
+def make_population(
+    config: Config, sweep: Mapping[str, Sequence] | None = None, seeds: int = 1, base_seed: int = 0, mode: str = "grid"
+) -> Population:
+    """The population of ``sweep`` combinations times ``seeds`` seeds (see module docstring)."""
+    sweep = dict(sweep or {})
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
+    validate_sweep(config, sweep, mode)
+    names = tuple(sweep)
+    if not names:
+        combos = [{}]
+    elif mode == "grid":
+        combos = [dict(zip(names, map(float, vals))) for vals in itertools.product(*(sweep[n] for n in names))]
+    else:
+        combos = [dict(zip(names, map(float, vals))) for vals in zip(*(sweep[n] for n in names))]
+
+    base = config.hparams()
+    combination = np.repeat(np.arange(len(combos)), seeds)
+    member_seeds = base_seed + np.tile(np.arange(seeds), len(combos))
+    columns = {}
+    for name in SWEEPABLE_FIELDS:
+        per_combo = np.array([c.get(name, float(getattr(base, name))) for c in combos], np.float32)
+        columns[name] = jnp.asarray(per_combo[combination])
+    return Population(
+        hparams=HParams(**columns),
+        seeds=member_seeds,
+        combination=combination,
+        combinations=combos,
+        swept=names,
+    )
+
+
+def field_type(name: str):
+    return type(FIELDS[name].default)

@@ -1,0 +1,248 @@
+"""The compiled trainer: rollout, noise, replay and DDPG updates in one ``lax.scan``.
+
+``make_train(config)`` fixes everything static at trace time and returns a
+:class:`Trainer` whose functions are pure and jit-compiled. Every function works on a
+*population*: arrays with a leading member axis, one entry per independent agent, each
+with its own seed and its own :class:`~ddpg_jax.config.HParams`.
+
+One training iteration of one member, read top to bottom in ``member_step``:
+
+1. act: ``mu(s)`` plus exploration noise, clipped (uniform random during warm-up);
+2. step the member's ``num_envs`` environments (auto-reset on done);
+3. store ``(s, a, r, s', terminated)`` with the true final ``s'`` at a truncation;
+4. reset the noise of environments whose episode ended;
+5. after ``learning_starts``, ``updates_per_step`` DDPG updates on uniform minibatches.
+
+``chunk`` scans ``eval_every // num_envs`` iterations with the population vmapped
+*inside* the scan body (the iteration counter stays unbatched, so the warm-up branches
+remain real ``lax.cond``s), then runs a deterministic evaluation. ``train`` scans all
+chunks in one program; drivers that show progress or checkpoint call ``chunk`` in a
+host loop instead, which leaves the device once per chunk, never per step.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from ddpg_jax import buffer as replay
+from ddpg_jax.config import Config, HParams
+from ddpg_jax.ddpg import AgentState, UpdateMetrics, init_agent, update
+from ddpg_jax.networks import Actor, Critic
+from ddpg_jax.noise import NoiseState, make_noise
+
+
+class MemberState(NamedTuple):
+    """Everything one agent carries from step to step."""
+
+    agent: AgentState
+    buffer: replay.BufferState
+    noise: NoiseState  # leading [num_envs]
+    env_state: Any  # leading [num_envs]
+    obs: jax.Array  # [num_envs, obs_dim]
+    episode_return: jax.Array  # [num_envs] return of the running episode so far
+    episode_length: jax.Array  # [num_envs]
+    key: jax.Array
+
+
+class TrainState(NamedTuple):
+    """A population in training: every member's state, and the shared iteration count."""
+
+    members: MemberState  # leading [P]
+    iteration: jax.Array  # () vectorised environment steps done, the same for all members
+
+
+class EpisodeLog(NamedTuple):
+    """Per iteration and environment; the values are meaningful where ``done``."""
+
+    done: jax.Array
+    episode_return: jax.Array
+    episode_length: jax.Array
+    terminated: jax.Array
+
+
+class EvalResult(NamedTuple):
+    episode_return: jax.Array  # [eval_episodes]
+    episode_length: jax.Array
+    terminated: jax.Array
+
+
+class ChunkMetrics(NamedTuple):
+    episodes: EpisodeLog  # each [P, chunk_iterations, num_envs]
+    losses: UpdateMetrics  # each [P], means over the chunk's updates (NaN before learning)
+    evaluation: EvalResult  # each [P, eval_episodes], at the end of the chunk
+
+
+class Trainer(NamedTuple):
+    """The compiled functions of one static configuration."""
+
+    config: Config
+    init: Callable  # (keys [P], HParams [P]) -> TrainState
+    chunk: Callable  # (TrainState, HParams [P]) -> (TrainState, ChunkMetrics); donates the state
+    train: Callable  # (keys [P], HParams [P]) -> (TrainState, ChunkMetrics stacked [num_chunks, ...])
+    act: Callable  # (actor params, obs) -> deterministic action
+    env: Any
+    env_params: Any
+
+
+def make_train(config: Config, env=None, env_params=None) -> Trainer:
+    """Build the trainer for ``config``; ``env`` overrides ``config.env`` with any gymnax env."""
+    if env is None:
+        env, env_params = envs.make(config.env, max_episode_steps=config.max_episode_steps)
+    elif env_params is None:
+        env_params = env.default_params
+    obs_dim = int(env.observation_space(env_params).shape[0])
+    space = env.action_space(env_params)
+    action_dim = int(space.shape[0])
+    low = jnp.broadcast_to(jnp.asarray(space.low, jnp.float32), (action_dim,))
+    high = jnp.broadcast_to(jnp.asarray(space.high, jnp.float32), (action_dim,))
+    episode_steps = int(env_params.max_steps_in_episode)
+
+    actor_net = Actor(
+        config.hidden_sizes, config.activation, action_dim, tuple(map(float, low)), tuple(map(float, high))
+    )
+    critic_net = Critic(config.hidden_sizes, config.activation)
+    noise = make_noise(config.noise, action_dim, episode_steps)
+    n_envs = config.num_envs
+
+    def act(actor_params, obs):
+        return actor_net.apply(actor_params, obs)
+
+    def reset_envs(key):
+        return jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), env_params)
+
+    def step_envs(key, env_state, action):
+        return jax.vmap(env.step, in_axes=(0, 0, 0, None))(jax.random.split(key, n_envs), env_state, action, env_params)
+
+    # ------------------------------------------------------------------ one member
+    def init_member(key: jax.Array, hp: HParams) -> MemberState:
+        key, k_agent, k_env, k_noise = jax.random.split(key, 4)
+        obs, env_state = reset_envs(k_env)
+        return MemberState(
+            agent=init_agent(k_agent, actor_net, critic_net, obs_dim, action_dim, hp),
+            buffer=replay.init(config.buffer_size, obs_dim, action_dim),
+            noise=jax.vmap(noise.init, in_axes=(0, None))(jax.random.split(k_noise, n_envs), hp),
+            env_state=env_state,
+            obs=obs.astype(jnp.float32),
+            episode_return=jnp.zeros((n_envs,), jnp.float32),
+            episode_length=jnp.zeros((n_envs,), jnp.int32),
+            key=key,
+        )
+
+    def learn(agent: AgentState, buffer: replay.BufferState, key: jax.Array, hp: HParams):
+        def one_update(agent, k):
+            return update(agent, replay.sample(buffer, k, config.batch_size), hp, actor_net, critic_net)
+
+        agent, metrics = jax.lax.scan(one_update, agent, jax.random.split(key, config.updates_per_step))
+        return agent, jax.tree.map(jnp.mean, metrics)
+
+    def skip_learning(agent, buffer, key, hp):
+        nan = jnp.float32(jnp.nan)
+        return agent, UpdateMetrics(nan, nan, nan)
+
+    def member_step(m: MemberState, hp: HParams, iteration: jax.Array):
+        key, k_random, k_noise, k_env, k_reset, k_learn = jax.random.split(m.key, 6)
+        steps_before = iteration * n_envs  # this member's environment steps so far
+
+        # 1. act
+        policy_action = jax.vmap(act, in_axes=(None, 0))(m.agent.actor, m.obs)
+        noisy_action, noise_state = jax.vmap(noise.sample, in_axes=(0, 0, None, 0, None, None))(
+            m.noise, jax.random.split(k_noise, n_envs), hp, policy_action, low, high
+        )
+        random_action = jax.random.uniform(k_random, (n_envs, action_dim), minval=low, maxval=high)
+        action = jnp.where(steps_before < config.random_steps, random_action, noisy_action)
+
+        # 2. step the environments (gymnax auto-resets on done)
+        next_obs, env_state, reward, terminated, truncated, info = step_envs(k_env, m.env_state, action)
+        reward = reward.astype(jnp.float32)
+        done = terminated | truncated
+
+        # 3. store, with the true successor even when the env was reset
+        final_obs = info["final_observation"].astype(jnp.float32)
+        buffer = replay.add(m.buffer, replay.Transition(m.obs, action, reward, final_obs, terminated.astype(jnp.float32)))
+
+        # 4. episode bookkeeping and noise resets
+        episode_return = m.episode_return + reward
+        episode_length = m.episode_length + 1
+        log = EpisodeLog(done, episode_return, episode_length, terminated)
+        fresh_noise = jax.vmap(noise.reset, in_axes=(0, 0, None))(noise_state, jax.random.split(k_reset, n_envs), hp)
+        noise_state = jax.tree.map(
+            lambda fresh, cur: jnp.where(done.reshape((-1,) + (1,) * (cur.ndim - 1)), fresh, cur), fresh_noise, noise_state
+        )
+
+        # 5. learn (the predicate is unbatched: a real branch, not a select)
+        ready = steps_before + n_envs >= max(config.learning_starts, 1)
+        agent, metrics = jax.lax.cond(ready, learn, skip_learning, m.agent, buffer, k_learn, hp)
+
+        m = MemberState(
+            agent=agent,
+            buffer=buffer,
+            noise=noise_state,
+            env_state=env_state,
+            obs=next_obs.astype(jnp.float32),
+            episode_return=jnp.where(done, 0.0, episode_return),
+            episode_length=jnp.where(done, 0, episode_length),
+            key=key,
+        )
+        return m, (log, metrics)
+
+    def evaluate_member(m: MemberState) -> tuple[MemberState, EvalResult]:
+        """``eval_episodes`` noise-free episodes from fresh resets, run to their end."""
+        key, k_reset, k_steps = jax.random.split(m.key, 3)
+        keys = jax.random.split(k_reset, config.eval_episodes)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(keys, env_params)
+
+        def body(carry, k):
+            obs, env_state, ret, length, alive, terminated = carry
+            action = jax.vmap(act, in_axes=(None, 0))(m.agent.actor, obs.astype(jnp.float32))
+            obs, env_state, reward, term, trunc, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+                jax.random.split(k, config.eval_episodes), env_state, action, env_params
+            )
+            ret = ret + jnp.where(alive, reward, 0.0)
+            length = length + alive.astype(jnp.int32)
+            terminated = terminated | (alive & term)
+            alive = alive & ~(term | trunc)
+            return (obs, env_state, ret, length, alive, terminated), None
+
+        n = config.eval_episodes
+        init = (obs, env_state, jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.zeros(n, bool))
+        (_, _, ret, length, _, terminated), _ = jax.lax.scan(body, init, jax.random.split(k_steps, episode_steps))
+        return m._replace(key=key), EvalResult(ret.astype(jnp.float32), length, terminated)
+
+    # ------------------------------------------------------------------ population
+    def init(keys: jax.Array, hparams: HParams) -> TrainState:
+        return TrainState(members=jax.vmap(init_member)(keys, hparams), iteration=jnp.zeros((), jnp.int32))
+
+    def chunk(state: TrainState, hparams: HParams) -> tuple[TrainState, ChunkMetrics]:
+        def body(members, iteration):
+            return jax.vmap(member_step, in_axes=(0, 0, None))(members, hparams, iteration)
+
+        iterations = state.iteration + jnp.arange(config.chunk_iterations, dtype=jnp.int32)
+        members, (log, losses) = jax.lax.scan(body, state.members, iterations)
+        members, evaluation = jax.vmap(evaluate_member)(members)
+        log = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), log)  # [T, P, E] -> [P, T, E]
+        losses = jax.tree.map(lambda x: jnp.nanmean(x, axis=0) if x.shape[0] else x, losses)
+        new_state = TrainState(members=members, iteration=state.iteration + config.chunk_iterations)
+        return new_state, ChunkMetrics(log, losses, evaluation)
+
+    def train(keys: jax.Array, hparams: HParams):
+        state = init(keys, hparams)
+        return jax.lax.scan(lambda s, _: chunk(s, hparams), state, None, length=config.num_chunks)
+
+    return Trainer(
+        config=config,
+        init=jax.jit(init),
+        chunk=jax.jit(chunk, donate_argnums=0),
+        train=jax.jit(train),
+        act=jax.jit(act),
+        env=env,
+        env_params=env_params,
+    )
+
+
+def member_keys(seeds) -> jax.Array:
+    """One PRNG key per member from its integer seed: a member's run depends on its seed alone."""
+    return jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
