@@ -1,0 +1,141 @@
+"""The compiled trainer: shapes, truncation handling, member independence, and learning."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from ddpg_jax import Config, make_population, make_train, member_keys
+
+TINY = Config(
+    total_steps=1_000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1_000,
+    learning_starts=64, max_episode_steps=100, eval_episodes=2,
+)
+
+
+def _run_chunks(trainer, population):
+    state = trainer.init(member_keys(population.seeds), population.hparams)
+    metrics = []
+    for _ in range(trainer.config.num_chunks):
+        state, m = trainer.chunk(state, population.hparams)
+        metrics.append(jax.device_get(m))
+    return state, metrics
+
+
+def test_chunk_shapes_and_episode_log():
+    cfg = TINY.replace(num_envs=2, buffer_size=1_000)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=1)
+    state, metrics = _run_chunks(trainer, pop)
+    m = metrics[0]
+    assert m.episodes.done.shape == (3, cfg.chunk_iterations, 2)
+    assert m.evaluation.episode_return.shape == (3, cfg.eval_episodes)
+    # 100-step episodes: every env finishes exactly 2 episodes per 250 iterations... of length 100.
+    assert np.all(m.episodes.episode_length[m.episodes.done] == 100)
+    assert np.all(m.evaluation.episode_length == 100)
+    assert int(state.iteration) == cfg.iterations
+    # The buffer holds every transition: 1000 steps over 2 envs fill all 1000 slots.
+    assert np.all(np.asarray(state.members.buffer.size) == 1_000)
+    assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
+
+
+def test_truncation_stores_the_true_final_observation():
+    cfg = TINY.replace(total_steps=200, eval_every=200, max_episode_steps=100, learning_starts=10_000)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, seeds=1)
+    state, _ = _run_chunks(trainer, pop)
+    data = jax.tree.map(lambda x: np.asarray(x[0]), state.members.buffer.data)
+    # Transition 99 is the last of the first episode (truncated at 100 steps): its next_obs
+    # continues the trajectory (MountainCar moves at most 0.07 a step), it is not the reset
+    # state, and it is not terminal. Transition 100 starts the next episode from a reset.
+    assert np.all(data.terminated[:200] == 0)
+    assert np.abs(data.next_obs[99, 0] - data.obs[99, 0]) <= 0.07 + 1e-6
+    np.testing.assert_allclose(data.obs[1:99], data.next_obs[0:98])
+    assert -0.6 <= data.obs[100, 0] <= -0.4 and data.obs[100, 1] == 0.0
+    assert not np.allclose(data.next_obs[99], data.obs[100])
+
+
+def test_member_k_equals_member_k_alone():
+    """A member's run depends only on its seed and hyperparameters, not on its neighbours."""
+    cfg = TINY.replace(total_steps=600, eval_every=300)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, {"actor_lr": [1e-4, 1e-3], "tau": [0.01, 0.1]}, seeds=2)
+    state_all, metrics_all = _run_chunks(trainer, pop)
+    k = 5
+    alone = pop.select([k])
+    state_one, metrics_one = _run_chunks(trainer, alone)
+    # Batched and unbatched matmuls may round differently; 1e-5 over a few hundred updates.
+    for a, b in zip(jax.tree.leaves(state_all.members.agent.actor), jax.tree.leaves(state_one.members.agent.actor)):
+        np.testing.assert_allclose(np.asarray(a)[k], np.asarray(b)[0], atol=1e-5, rtol=1e-4)
+    np.testing.assert_allclose(
+        metrics_all[-1].evaluation.episode_return[k], metrics_one[-1].evaluation.episode_return[0], atol=1e-3
+    )
+    # Different hyperparameters do give different agents.
+    w = np.asarray(jax.tree.leaves(state_all.members.agent.actor)[0])
+    assert not np.allclose(w[0], w[k])
+
+
+def test_train_in_one_program_equals_chunk_loop():
+    cfg = TINY.replace(total_steps=400, eval_every=200)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, seeds=2)
+    state_loop, metrics_loop = _run_chunks(trainer, pop)
+    state_one, metrics_one = trainer.train(member_keys(pop.seeds), pop.hparams)
+    for a, b in zip(jax.tree.leaves(state_loop.members.agent), jax.tree.leaves(state_one.members.agent)):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    np.testing.assert_allclose(
+        np.stack([m.evaluation.episode_return for m in metrics_loop]), metrics_one.evaluation.episode_return, atol=1e-5
+    )
+
+
+@pytest.mark.parametrize("noise", ["gaussian", "epsilon", "coloured", "none"])
+def test_every_noise_kind_trains(noise):
+    cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300)
+    _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=2))
+    assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
+
+
+def test_random_warmup_actions_are_uniform():
+    cfg = TINY.replace(total_steps=300, eval_every=300, random_steps=300, learning_starts=10_000, noise="none")
+    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
+    actions = np.asarray(state.members.buffer.data.action[0, :300, 0])
+    assert actions.min() < -0.9 and actions.max() > 0.9 and abs(actions.mean()) < 0.15
+
+
+def test_brax_environment_trains_through_the_adapter():
+    env, params = envs.make("brax:fast")
+    cfg = TINY.replace(total_steps=200, eval_every=100, learning_starts=50)
+    trainer = make_train(cfg, env=env, env_params=params.replace(max_steps_in_episode=50))
+    _, metrics = _run_chunks(trainer, make_population(cfg, seeds=2))
+    assert metrics[-1].evaluation.episode_length.tolist() == [[50, 50], [50, 50]]
+    assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
+
+
+@pytest.mark.slow
+def test_learns_mountain_car():
+    """Most seeds solve MountainCarContinuous (deterministic eval return >= 90).
+
+    "Most" is 6 of 8: DDPG's first successes on MountainCar depend on exploration luck
+    (the report's own observation), and with these settings about 1 seed in 10 needs
+    longer than this CPU budget. A broken update, target or buffer solves none.
+    """
+    cfg = Config(total_steps=20_000, eval_every=5_000, hidden_sizes=(64, 64), eval_episodes=3)
+    pop = make_population(cfg, seeds=8)
+    _, metrics = _run_chunks(make_train(cfg), pop)
+    final = metrics[-1].evaluation.episode_return.mean(axis=1)
+    assert (final >= 90).sum() >= 6, final
+
+
+@pytest.mark.slow
+def test_pendulum_improves_clearly():
+    cfg = Config(
+        env="Pendulum-v1", total_steps=10_000, eval_every=2_000, hidden_sizes=(64, 64), noise="gaussian",
+        gaussian_sigma=0.3, learning_starts=1_000, random_steps=1_000, eval_episodes=3, actor_lr=1e-3,
+    )
+    _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=4))
+    first = metrics[0].evaluation.episode_return.mean()
+    last = metrics[-1].evaluation.episode_return.mean(axis=1)
+    # Random/untrained policies score about -1200 to -1500; swinging up and balancing, about -150 to -400.
+    assert np.all(last > -600), (first, last)
+    assert last.mean() > first + 400, (first, last)
