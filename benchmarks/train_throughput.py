@@ -1,0 +1,114 @@
+"""Agent-steps/s of the whole trainer, and of the DDPG update alone (the ceiling).
+
+One agent-step is one environment step plus one DDPG update of the report's Table I
+networks (256x256, batch 128) for one agent. The ceiling runs the same vmapped update on
+random minibatches drawn from a filled buffer, with no environment and no noise: no
+trainer built on this update can beat it.
+
+    python benchmarks/train_throughput.py [--env MountainCarContinuous-v0] [--populations 1,16,128,1024,4096]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import header, print_table  # noqa: E402
+
+from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
+from ddpg_jax import buffer as replay  # noqa: E402
+from ddpg_jax.ddpg import update  # noqa: E402
+from ddpg_jax.networks import Actor, Critic  # noqa: E402
+
+
+def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[float, float]:
+    """(agent-steps/s, compile seconds) of ``trainer.chunk`` for a population."""
+    trainer = make_train(config)
+    pop = make_population(config, seeds=population)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    t = time.perf_counter()
+    state, m = trainer.chunk(state, pop.hparams)  # compiles, then runs one chunk
+    jax.block_until_ready(m)
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(chunks):
+        state, m = trainer.chunk(state, pop.hparams)
+    jax.block_until_ready(m)
+    per_chunk = (time.perf_counter() - t) / chunks
+    return population * config.eval_every / per_chunk, max(first - per_chunk, 0.0)
+
+
+def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: int, steps: int) -> float:
+    """Agent-updates/s of the vmapped DDPG update on minibatches from a random full buffer."""
+    trainer = make_train(config)
+    pop = make_population(config, seeds=population)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    agent = state.members.agent
+    space = trainer.env.action_space(trainer.env_params)
+    actor = Actor(config.hidden_sizes, config.activation, action_dim, tuple(map(float, jnp.broadcast_to(space.low, (action_dim,)))), tuple(map(float, jnp.broadcast_to(space.high, (action_dim,)))))
+    critic = Critic(config.hidden_sizes, config.activation)
+
+    def fill(key):
+        k = jax.random.split(key, 4)
+        data = replay.Transition(
+            obs=jax.random.normal(k[0], (config.buffer_size, obs_dim)),
+            action=jax.random.uniform(k[1], (config.buffer_size, action_dim), minval=-1, maxval=1),
+            reward=jax.random.normal(k[2], (config.buffer_size,)),
+            next_obs=jax.random.normal(k[3], (config.buffer_size, obs_dim)),
+            terminated=jnp.zeros((config.buffer_size,)),
+        )
+        return replay.BufferState(data, jnp.int32(0), jnp.int32(config.buffer_size))
+
+    buffers = jax.jit(jax.vmap(fill))(jax.random.split(jax.random.key(0), population))
+
+    @jax.jit
+    def run(agent, buffers, key):
+        def body(agent, k):
+            def one(agent, buf, hp, k):
+                return update(agent, replay.sample(buf, k, config.batch_size), hp, actor, critic)
+
+            agent, metrics = jax.vmap(one)(agent, buffers, pop.hparams, jax.random.split(k, population))
+            return agent, metrics.critic_loss.mean()
+
+        return jax.lax.scan(body, agent, jax.random.split(key, steps))
+
+    jax.block_until_ready(run(agent, buffers, jax.random.key(1)))
+    t = time.perf_counter()
+    jax.block_until_ready(run(agent, buffers, jax.random.key(2)))
+    return population * steps / (time.perf_counter() - t)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="MountainCarContinuous-v0")
+    parser.add_argument("--populations", default="1,16,128")
+    parser.add_argument("--chunk-steps", type=int, default=1000, help="env steps per timed chunk")
+    parser.add_argument("--eval-episodes", type=int, default=1)
+    args = parser.parse_args(argv)
+    config = Config(
+        env=args.env, total_steps=args.chunk_steps * 4, eval_every=args.chunk_steps,
+        eval_episodes=args.eval_episodes, learning_starts=0,
+    )
+    header(f"trainer agent-steps/s, {args.env}, Table I networks {config.hidden_sizes}, batch {config.batch_size}")
+    trainer = make_train(config)
+    obs_dim = trainer.env.observation_space(trainer.env_params).shape[0]
+    action_dim = trainer.env.action_space(trainer.env_params).shape[0]
+    rows = []
+    for p in [int(x) for x in args.populations.split(",")]:
+        rate, compile_s = trainer_rate(config, p)
+        ceiling = update_ceiling(config, p, obs_dim, action_dim, steps=args.chunk_steps)
+        rows.append({"population": p, "agent-steps/s": rate, "update ceiling /s": ceiling,
+                     "ours/ceiling": rate / ceiling, "compile s": compile_s})
+        print(f"# done population {p}", flush=True)
+    print_table(rows)
+    print(f"# each chunk: {args.chunk_steps} env steps + 1 update per step + {args.eval_episodes} eval episode(s) per member")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,205 @@
+"""Checkpoint IO: the resumable training checkpoint, and the final parameters.
+
+Two formats for two readers:
+
+* ``checkpoint.npz`` is the driver's own resume point: every leaf of the
+  ``TrainState`` and the host-side records, flattened into named arrays of one
+  ``.npz`` file, plus a JSON ``meta`` entry. Restoring needs no pickle and no
+  orbax: the leaves go back into the tree structure of a template that
+  ``jax.eval_shape(trainer.init, ...)`` builds, and every shape and dtype is
+  checked on the way. The file is written **atomically** (a temporary file in the
+  same directory, fsync, ``os.replace``, fsync of the directory): a crash or a
+  Ctrl-C in the middle of a write leaves the previous checkpoint untouched and at
+  worst a stale ``.tmp`` file, which is ignored and later removed.
+* ``params/`` holds the final actor and critic (online and target) of every member
+  with a leading member axis, written with orbax so that any JAX code can read it;
+  :func:`load_params` reads it back as numpy.
+
+JAX PRNG keys in this project are raw ``uint32`` arrays, so they are plain arrays here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import jax
+import numpy as np
+
+CHECKPOINT_FILE = "checkpoint.npz"
+PARAMS_DIR = "params"
+FORMAT_VERSION = 1
+_META_KEY = "__meta__"
+_TMP_SUFFIX = ".tmp"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used: unreadable, or from another run or version."""
+
+
+# --------------------------------------------------------------------------- atomic files
+def write_atomic(path: str | os.PathLike, write: Callable[[Any], None], mode: str = "wb") -> Path:
+    """Write ``path`` through ``write(file)`` so that readers see the old or the new file, never half.
+
+    The data goes to a temporary file in the same directory (``os.replace`` is atomic
+    only within one filesystem), is fsynced, and then replaces ``path``; the directory
+    is fsynced too so that the rename itself survives a power cut.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=_TMP_SUFFIX)
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:  # KeyboardInterrupt included: never leave a half file behind a good name
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+    return path
+
+
+def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
+    text = json.dumps(obj, indent=2, sort_keys=False, default=str) + "\n"
+    return write_atomic(path, lambda f: f.write(text), mode="w")
+
+
+def _fsync_directory(directory: Path) -> None:
+    if os.name != "posix":
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Delete temporary files that an interrupted :func:`write_atomic` left in ``directory``."""
+    stale = [p for p in Path(directory).glob(f".*{_TMP_SUFFIX}") if p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
+# --------------------------------------------------------------------------- pytrees <-> arrays
+def flatten_tree(prefix: str, tree: Any) -> dict[str, np.ndarray]:
+    """The leaves of ``tree`` as host arrays named ``prefix/00000``, ``prefix/00001``, ... in tree order."""
+    leaves = jax.tree.leaves(tree)
+    return {f"{prefix}/{i:05d}": np.asarray(jax.device_get(leaf)) for i, leaf in enumerate(leaves)}
+
+
+def unflatten_tree(prefix: str, arrays: Mapping[str, np.ndarray], template: Any, leading: bool = True) -> Any:
+    """Rebuild ``template``'s tree from the arrays :func:`flatten_tree` named ``prefix/...``.
+
+    ``template`` is any tree of objects with ``shape`` and ``dtype`` (e.g. the output of
+    ``jax.eval_shape``). Every leaf's dtype must match, and its shape too, except the
+    leading axis when ``leading=False`` (used for per-member arrays of varying count).
+    """
+    paths_and_leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    names = sorted(k for k in arrays if k.startswith(prefix + "/"))
+    if len(names) != len(paths_and_leaves):
+        raise CheckpointError(f"checkpoint has {len(names)} arrays under {prefix!r}, the model needs {len(paths_and_leaves)}")
+    leaves = []
+    for i, (path, want) in enumerate(paths_and_leaves):
+        got = arrays[f"{prefix}/{i:05d}"]
+        shape_ok = got.shape == tuple(want.shape) if leading else got.shape[1:] == tuple(want.shape)[1:]
+        if not shape_ok or got.dtype != np.dtype(want.dtype):
+            raise CheckpointError(
+                f"checkpoint leaf {prefix}{jax.tree_util.keystr(path)} is {got.dtype}{list(got.shape)}, "
+                f"the model needs {np.dtype(want.dtype)}{list(want.shape)}"
+            )
+        leaves.append(got)
+    return jax.tree.unflatten(treedef, leaves)
+
+
+# --------------------------------------------------------------------------- the training checkpoint
+def checkpoint_path(directory: str | os.PathLike) -> Path:
+    return Path(directory) / CHECKPOINT_FILE
+
+
+def save_checkpoint(directory: str | os.PathLike, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> Path:
+    """Atomically replace ``directory/checkpoint.npz`` with ``arrays`` and the JSON-able ``meta``."""
+    if _META_KEY in arrays:
+        raise ValueError(f"{_META_KEY!r} is reserved")
+    payload = dict(arrays)
+    payload[_META_KEY] = np.array(json.dumps({"format": FORMAT_VERSION, **meta}))
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    return write_atomic(checkpoint_path(directory), lambda f: np.savez(f, **payload))
+
+
+def load_checkpoint(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict] | None:
+    """``(arrays, meta)`` of the checkpoint in ``directory``, or None if there is none.
+
+    Temporary files of interrupted writes are removed, never read. A checkpoint file
+    that exists but cannot be read raises :class:`CheckpointError` rather than
+    silently restarting the run.
+    """
+    if not Path(directory).is_dir():
+        return None
+    remove_stale_temporaries(directory)
+    path = checkpoint_path(directory)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+        meta = json.loads(arrays.pop(_META_KEY).item())
+    except Exception as e:  # zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError ...
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from e
+    if meta.get("format") != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has format {meta.get('format')!r}, this version reads {FORMAT_VERSION}")
+    return arrays, meta
+
+
+def load_checkpoint_meta(directory: str | os.PathLike) -> dict | None:
+    """Only the ``meta`` of the checkpoint in ``directory`` (cheap: no array is read), or None."""
+    path = checkpoint_path(directory)
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return json.loads(npz[_META_KEY].item())
+    except Exception as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from e
+
+
+def remove_checkpoint(directory: str | os.PathLike) -> None:
+    checkpoint_path(directory).unlink(missing_ok=True)
+    remove_stale_temporaries(directory)
+
+
+# --------------------------------------------------------------------------- final parameters
+def save_params(run_dir: str | os.PathLike, params: Mapping[str, Any]) -> Path:
+    """Write the final networks (a dict of param trees with a leading member axis) to ``run_dir/params``.
+
+    orbax writes into a temporary directory and renames it when complete, so a
+    reader never sees a partial ``params/``.
+    """
+    import orbax.checkpoint as ocp  # deferred: orbax is slow to import and only needed here
+
+    path = (Path(run_dir) / PARAMS_DIR).absolute()
+    checkpointer = ocp.StandardCheckpointer()
+    checkpointer.save(path, jax.tree.map(np.asarray, dict(params)), force=True)
+    checkpointer.wait_until_finished()
+    return path
+
+
+def load_params(run_dir: str | os.PathLike) -> dict:
+    """The final parameters of a run as numpy arrays with a leading member axis.
+
+    Returns ``{"actor", "critic", "target_actor", "target_critic"}``, each a flax
+    params tree. Member ``k`` is row ``k`` of ``config.json``'s member table, so e.g.
+    ``jax.tree.map(lambda x: x[k], params["actor"])`` is member ``k``'s actor, ready
+    for ``trainer.act``.
+    """
+    import orbax.checkpoint as ocp
+
+    path = (Path(run_dir) / PARAMS_DIR).absolute()
+    if not path.is_dir():
+        raise FileNotFoundError(f"no saved parameters at {path}")
+    return ocp.StandardCheckpointer().restore(path)

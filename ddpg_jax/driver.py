@@ -1,0 +1,355 @@
+"""The host loop: train a population chunk by chunk, with progress, records and checkpoints.
+
+``trainer.train`` runs a whole population in one program, but it says nothing until it
+ends. :func:`run_population` instead calls ``trainer.chunk`` once per ``eval_every``
+environment steps, and between two calls (never inside one) it
+
+1. moves the chunk's metrics to the host and keeps the compact records: one row per
+   finished training episode, per evaluation episode, and per member's chunk losses;
+2. every ``checkpoint_every`` chunks, writes the whole ``TrainState`` and those records
+   atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly;
+3. calls ``progress_fn(step, metrics)`` (the Brax contract).
+
+A population larger than ``config.members_per_chunk`` runs in *slices* of that many
+members, one after the other. The last slice is padded (its last member repeated) to
+the same size, so that every slice reuses one compile; padding is dropped from the
+results. Members never interact, so a member's results do not depend on its slice.
+
+Resuming is bit-exact on the same device: the restored state is the saved state, and
+the compiled chunk is the same function of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import jax
+import numpy as np
+
+from ddpg_jax import checkpoint as ckpt
+from ddpg_jax.config import SWEEPABLE_FIELDS, Config
+from ddpg_jax.population import Population
+from ddpg_jax.train import ChunkMetrics, Trainer, make_train, member_keys
+
+ProgressFn = Callable[[int, Mapping[str, Any]], None]
+
+# The host-side tables, column name -> dtype. Member ids are the population's.
+EPISODE_COLUMNS = {"member": np.int32, "env": np.int32, "step": np.int64, "return": np.float32, "length": np.int32, "terminated": np.bool_}
+EVAL_COLUMNS = {"member": np.int32, "step": np.int64, "eval_episode": np.int32, "return": np.float32, "length": np.int32, "terminated": np.bool_}
+LOSS_COLUMNS = {"member": np.int32, "step": np.int64, "critic_loss": np.float32, "actor_loss": np.float32, "q_mean": np.float32}
+TABLES = {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": LOSS_COLUMNS}
+PARAM_FIELDS = ("actor", "critic", "target_actor", "target_critic")
+
+
+# --------------------------------------------------------------------------- results
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """What a finished run hands to :mod:`ddpg_jax.outputs`: records and final networks.
+
+    ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
+    columns (see ``TABLES``); ``params`` maps ``PARAM_FIELDS`` to param trees with a
+    leading member axis, in population order. ``timings`` are wall-clock seconds of
+    this call: ``chunks`` (device work, the first chunk's compile included),
+    ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
+    and ``agent_steps_trained`` by this call (less than the run's after a resume).
+    """
+
+    episodes: dict
+    evaluations: dict
+    losses: dict
+    params: dict
+    timings: dict
+
+
+class Records:
+    """Host-side tables grown chunk by chunk, as lists of column blocks (cheap to append)."""
+
+    def __init__(self):
+        self._blocks = {table: [] for table in TABLES}
+
+    def add(self, table: str, columns: Mapping[str, np.ndarray]) -> None:
+        schema = TABLES[table]
+        self._blocks[table].append({c: np.asarray(columns[c], dtype) for c, dtype in schema.items()})
+
+    def table(self, table: str) -> dict[str, np.ndarray]:
+        """One table's columns, concatenated (empty arrays of the right dtype if no rows)."""
+        schema, blocks = TABLES[table], self._blocks[table]
+        return {c: np.concatenate([b[c] for b in blocks]) if blocks else np.zeros(0, dtype) for c, dtype in schema.items()}
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {f"records/{t}/{c}": v for t in TABLES for c, v in self.table(t).items()}
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> "Records":
+        records = cls()
+        for t in TABLES:
+            records.add(t, {c: arrays[f"records/{t}/{c}"] for c in TABLES[t]})
+        return records
+
+
+# --------------------------------------------------------------------------- member slices
+def member_slices(population_size: int, members_per_chunk: int) -> list[tuple[np.ndarray, int]]:
+    """``(member indices padded to the slice size, number of real members)`` per slice.
+
+    ``members_per_chunk=0`` (or a value >= the population) means one slice of everyone.
+    """
+    size = population_size if members_per_chunk <= 0 else min(members_per_chunk, population_size)
+    slices = []
+    for start in range(0, population_size, size):
+        real = np.arange(start, min(start + size, population_size))
+        padded = np.concatenate([real, np.full(size - real.size, real[-1])])
+        slices.append((padded, int(real.size)))
+    return slices
+
+
+def chunk_records(metrics: ChunkMetrics, members: np.ndarray, n_real: int, chunk_index: int, config: Config) -> dict:
+    """The rows that one chunk adds to each table, for the real (unpadded) members only.
+
+    ``step`` counts a member's environment steps: an episode that ends at iteration
+    ``t`` of the run ends at step ``(t + 1) * num_envs``; an evaluation after chunk
+    ``c`` is at step ``(c + 1) * eval_every``.
+    """
+    ep = jax.tree.map(lambda x: np.asarray(x)[:n_real], metrics.episodes)
+    m, t, e = np.nonzero(ep.done)
+    first_iteration = chunk_index * config.chunk_iterations
+    episodes = {
+        "member": members[m],
+        "env": e,
+        "step": (first_iteration + t + 1).astype(np.int64) * config.num_envs,
+        "return": ep.episode_return[m, t, e],
+        "length": ep.episode_length[m, t, e],
+        "terminated": ep.terminated[m, t, e],
+    }
+    ev = jax.tree.map(lambda x: np.asarray(x)[:n_real], metrics.evaluation)
+    eval_step = (chunk_index + 1) * config.eval_every
+    n_eval = ev.episode_return.shape[1]
+    evaluations = {
+        "member": np.repeat(members[:n_real], n_eval),
+        "step": np.full(n_real * n_eval, eval_step),
+        "eval_episode": np.tile(np.arange(n_eval), n_real),
+        "return": ev.episode_return.reshape(-1),
+        "length": ev.episode_length.reshape(-1),
+        "terminated": ev.terminated.reshape(-1),
+    }
+    losses = {"member": members[:n_real], "step": np.full(n_real, eval_step)}
+    losses.update({name: np.asarray(v)[:n_real] for name, v in metrics.losses._asdict().items()})
+    return {"episodes": episodes, "evaluations": evaluations, "losses": losses}
+
+
+def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, float]:
+    """Population means of one chunk's rows, for progress: eval return, training return, losses."""
+
+    def mean(x):
+        return float(np.nanmean(x)) if np.size(x) and not np.all(np.isnan(x)) else math.nan
+
+    return {
+        "eval/episode_return": mean(rows["evaluations"]["return"]),
+        "train/episode_return": mean(rows["episodes"]["return"]),
+        "train/episodes": int(np.size(rows["episodes"]["return"])),
+        **{f"losses/{k}": mean(rows["losses"][k]) for k in ("critic_loss", "actor_loss", "q_mean")},
+    }
+
+
+def final_params(state) -> dict:
+    """The four networks of every member of a slice's state, as host arrays."""
+    agent = state.members.agent
+    return {name: jax.tree.map(lambda x: np.array(x), getattr(agent, name)) for name in PARAM_FIELDS}
+
+
+# --------------------------------------------------------------------------- checkpoints
+def run_fingerprint(config: Config, population: Population, slice_size: int) -> dict:
+    """What a checkpoint must share with the run that resumes it (JSON-able, exact)."""
+    return {
+        "config": config.to_dict(),
+        "seeds": [int(s) for s in population.seeds],
+        "hparams": {name: np.asarray(getattr(population.hparams, name)).tolist() for name in SWEEPABLE_FIELDS},
+        "slice_size": slice_size,
+    }
+
+
+@dataclasses.dataclass
+class _Position:
+    """Where a run is, and everything kept so far: what a checkpoint holds.
+
+    Either a slice in progress (``chunks_done > 0`` and its ``state``), or the start of
+    slice ``slice`` (``chunks_done == 0``, ``state`` None: it is built fresh from the
+    seeds). ``slice == num_slices`` means the run is complete.
+    """
+
+    slice: int = 0
+    chunks_done: int = 0
+    state: Any = None
+    records: Records = dataclasses.field(default_factory=Records)
+    done_params: list = dataclasses.field(default_factory=list)  # final params of finished slices
+
+
+def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int) -> None:
+    arrays = position.records.to_arrays()
+    if position.state is not None:
+        arrays.update(ckpt.flatten_tree("state", position.state))
+    if position.done_params:
+        arrays.update(ckpt.flatten_tree("params", _concat_params(position.done_params)))
+    meta = {
+        **fingerprint,
+        "slice": position.slice,
+        "chunks_done": position.chunks_done,
+        "num_slices": num_slices,
+        "num_chunks": num_chunks,
+        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    ckpt.save_checkpoint(directory, arrays, meta)
+
+
+def _load(directory, fingerprint: dict, state_template, params_template) -> _Position | None:
+    loaded = ckpt.load_checkpoint(directory)
+    if loaded is None:
+        return None
+    arrays, meta = loaded
+    differs = [k for k in fingerprint if meta.get(k) != fingerprint[k]]
+    if differs:
+        raise ckpt.CheckpointError(
+            f"the checkpoint in {directory} belongs to another run ({', '.join(differs)} differ); "
+            "remove it or use another directory"
+        )
+    position = _Position(slice=meta["slice"], chunks_done=meta["chunks_done"], records=Records.from_arrays(arrays))
+    if meta["chunks_done"]:
+        position.state = jax.device_put(ckpt.unflatten_tree("state", arrays, state_template))
+    if meta["slice"]:
+        position.done_params = [ckpt.unflatten_tree("params", arrays, params_template, leading=False)]
+    return position
+
+
+def _concat_params(blocks: list[dict]) -> dict:
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *blocks) if len(blocks) > 1 else blocks[0]
+
+
+def describe_checkpoint(directory) -> str | None:
+    """A one-line account of the checkpoint in ``directory`` (for the resume hint), or None."""
+    try:
+        meta = ckpt.load_checkpoint_meta(directory)
+    except ckpt.CheckpointError as e:
+        return str(e)
+    if meta is None:
+        return None
+    done = meta["slice"] * meta["num_chunks"] + meta["chunks_done"]
+    return f"{done} of {meta['num_slices'] * meta['num_chunks']} chunks checkpointed at {meta['saved_at']}"
+
+
+# --------------------------------------------------------------------------- the loop
+def run_population(
+    config: Config,
+    population: Population,
+    progress_fn: ProgressFn | None = None,
+    checkpoint_dir: str | Path | None = None,
+    checkpoint_every: int = 1,
+    trainer: Trainer | None = None,
+) -> RunResult:
+    """Train every member of ``population`` for ``config.total_steps`` and return the records.
+
+    Args:
+      progress_fn: called once per chunk as ``progress_fn(step, metrics)``, where
+        ``step`` is the agent-steps done so far (environment steps summed over
+        members, monotonic across slices) and ``metrics`` holds ``env_steps`` (per
+        member, in the current slice), ``env_steps_total``, ``agent_steps``,
+        ``agent_steps_total``, ``agent_steps_start`` (done before this call: a resume),
+        ``slice``, ``num_slices``, ``members``, the slice's
+        ``eval/episode_return``, ``train/episode_return``, ``train/episodes``,
+        ``losses/*`` and ``time/chunk_seconds``, ``time/env_steps_per_second``,
+        ``time/agent_steps_per_second``. Raising ``KeyboardInterrupt`` from it stops
+        the run like Ctrl-C, after the chunk's checkpoint.
+      checkpoint_dir: where ``checkpoint.npz`` lives. If it already holds a checkpoint
+        of this same run (config, seeds, hyperparameters), training continues from it;
+        one of another run raises :class:`~ddpg_jax.checkpoint.CheckpointError`.
+      checkpoint_every: write a checkpoint every this many chunks, and always after a
+        slice's last chunk.
+      trainer: a prebuilt ``make_train(config)``, to share its compile between calls.
+
+    On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
+    resume point, and the exception propagates.
+    """
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    trainer = trainer if trainer is not None else make_train(config)
+    slices = member_slices(population.size, config.members_per_chunk)
+    slice_size = slices[0][0].size
+    fingerprint = run_fingerprint(config, population, slice_size)
+    first = population.select(slices[0][0])
+    state_template = jax.eval_shape(trainer.init, member_keys(first.seeds), first.hparams)
+    params_template = {name: getattr(state_template.members.agent, name) for name in PARAM_FIELDS}
+
+    position = None
+    if checkpoint_dir is not None:
+        position = _load(checkpoint_dir, fingerprint, state_template, params_template)
+    position = position or _Position()
+
+    timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
+    started = time.perf_counter()
+    agent_steps_total = population.size * config.total_steps
+    agent_steps = sum(n for _, n in slices[: position.slice]) * config.total_steps + (
+        slices[position.slice][1] * position.chunks_done * config.eval_every if position.slice < len(slices) else 0
+    )
+
+    agent_steps_start = agent_steps
+
+    while position.slice < len(slices):
+        members, n_real = slices[position.slice]
+        sub = population.select(members)
+        state = position.state if position.state is not None else trainer.init(member_keys(sub.seeds), sub.hparams)
+        for chunk_index in range(position.chunks_done, config.num_chunks):
+            t0 = time.perf_counter()
+            state, metrics = trainer.chunk(state, sub.hparams)  # donates the previous state
+            rows = chunk_records(metrics, members, n_real, chunk_index, config)  # waits for the device
+            seconds = time.perf_counter() - t0
+            timings["chunks"] += seconds
+            if math.isnan(timings["first_chunk"]):
+                timings["first_chunk"] = seconds
+            for table, columns in rows.items():
+                position.records.add(table, columns)
+            agent_steps += n_real * config.eval_every
+            slice_index = position.slice
+            done = chunk_index + 1
+            if done == config.num_chunks:  # close the slice first, so that its checkpoint says so
+                position.done_params.append(jax.tree.map(lambda x: x[:n_real], final_params(state)))
+                position.slice, position.chunks_done, position.state = position.slice + 1, 0, None
+            else:
+                position.chunks_done, position.state = done, state
+
+            if checkpoint_dir is not None and (position.chunks_done == 0 or done % checkpoint_every == 0):
+                t1 = time.perf_counter()
+                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks)
+                timings["checkpoint"] += time.perf_counter() - t1
+            if progress_fn is not None:
+                t1 = time.perf_counter()
+                progress_fn(
+                    agent_steps,
+                    {
+                        "env_steps": done * config.eval_every,
+                        "env_steps_total": config.total_steps,
+                        "agent_steps": agent_steps,
+                        "agent_steps_start": agent_steps_start,
+                        "agent_steps_total": agent_steps_total,
+                        "slice": slice_index,
+                        "num_slices": len(slices),
+                        "members": n_real,
+                        **chunk_summary(rows),
+                        "time/chunk_seconds": seconds,
+                        "time/env_steps_per_second": config.eval_every / seconds,
+                        "time/agent_steps_per_second": n_real * config.eval_every / seconds,
+                    },
+                )
+                timings["progress"] += time.perf_counter() - t1
+
+    timings["total"] = time.perf_counter() - started
+    timings["agent_steps_trained"] = agent_steps - agent_steps_start
+    records = position.records
+    return RunResult(
+        episodes=records.table("episodes"),
+        evaluations=records.table("evaluations"),
+        losses=records.table("losses"),
+        params=_concat_params(position.done_params),
+        timings=timings,
+    )

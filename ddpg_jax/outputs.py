@@ -1,0 +1,341 @@
+"""A run directory's tables, summary and plots, built from a :class:`~ddpg_jax.driver.RunResult`.
+
+Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
+
+    config.json         the resolved config, sweep, seeds, member table, versions, device, command
+    episodes.csv        one row per finished training episode
+    eval.csv            one row per deterministic evaluation episode
+    losses.csv          one row per member and chunk: the chunk's mean losses
+    summary.csv/.md     one row per combination (the .md is what the terminal shows)
+    learning_curves.png eval return and training return vs environment steps
+    heatmap.png         only for two-dimensional sweeps
+    params/             final networks of every member (orbax; see checkpoint.load_params)
+    timings.json        wall-clock seconds of training, compile, checkpoints, progress
+    checkpoint.npz      only while a run is unfinished: its resume point
+
+Every table is *tidy*: one row per observation, with the member's ``member``,
+``combination``, ``seed`` and swept values as columns, so that ``pandas.read_csv``
+and a ``groupby`` answer most questions. ``*.parquet`` copies are written too when
+``pyarrow`` is importable (it is not a dependency).
+
+Statistics are over seeds: a member's *final eval* is the mean over its evaluation
+episodes at the last evaluation; a combination's final eval is the mean over its
+seeds with a 95% percentile-bootstrap CI (numpy, seeded, 10,000 resamples; one seed
+gives the point). A member is *solved* once the mean of one evaluation reaches the
+environment's solve threshold (:data:`SOLVE_THRESHOLDS`); ``steps_to_solve`` is the
+first such evaluation's step, and the summary gives its median over solved seeds.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import importlib.util
+import math
+import platform
+import sys
+import warnings
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from ddpg_jax.population import Population
+
+CONFIG_FILE = "config.json"
+SUMMARY_FILE = "summary.csv"
+TIMINGS_FILE = "timings.json"
+
+SOLVE_THRESHOLDS: dict[str, float] = {
+    # Gymnasium's reward_threshold for each environment.
+    "MountainCarContinuous-v0": 90.0,
+    "Swimmer-v5": 360.0,
+}
+"""Mean evaluation return at which an environment counts as solved; absent: unknown."""
+
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "gymnax", "brax", "numpy", "ddpg-jax")
+BOOTSTRAP_RESAMPLES = 10_000
+
+
+def solve_threshold(env: str) -> float | None:
+    return SOLVE_THRESHOLDS.get(env)
+
+
+# --------------------------------------------------------------------------- provenance
+def environment_info() -> dict:
+    """Versions, Python and devices: what a result depends on besides its config."""
+    import jax
+
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return {
+        "packages": versions,
+        "python": sys.version,
+        "platform": platform.platform(),
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+# --------------------------------------------------------------------------- tidy tables
+def member_frame(population: Population) -> pd.DataFrame:
+    """member, combination, seed and the swept values, one row per member."""
+    columns = ["member", "combination", "seed", *population.swept]
+    return pd.DataFrame(population.member_table(), columns=columns)
+
+
+def _with_members(columns: Mapping[str, np.ndarray], population: Population, order: Sequence[str]) -> pd.DataFrame:
+    df = pd.DataFrame(dict(columns))
+    df = member_frame(population).merge(df, on="member", how="right", validate="one_to_many")
+    return df.sort_values(list(order), kind="stable", ignore_index=True)
+
+
+def episode_table(episodes: Mapping[str, np.ndarray], population: Population) -> pd.DataFrame:
+    """One row per finished training episode; ``episode`` counts each member's episodes from 0."""
+    df = _with_members(episodes, population, ["member", "step", "env"])
+    df.insert(len(population.swept) + 3, "episode", df.groupby("member").cumcount())
+    return df
+
+
+def eval_table(evaluations: Mapping[str, np.ndarray], population: Population) -> pd.DataFrame:
+    return _with_members(evaluations, population, ["member", "step", "eval_episode"])
+
+
+def loss_table(losses: Mapping[str, np.ndarray], population: Population) -> pd.DataFrame:
+    return _with_members(losses, population, ["member", "step"])
+
+
+def write_table(df: pd.DataFrame, path_without_suffix: str | Path) -> list[Path]:
+    """``.csv``, and ``.parquet`` when pyarrow is there."""
+    base = Path(path_without_suffix)
+    paths = [base.with_suffix(".csv")]
+    df.to_csv(paths[0], index=False)
+    if importlib.util.find_spec("pyarrow") is not None:
+        paths.append(base.with_suffix(".parquet"))
+        df.to_parquet(paths[1], index=False)
+    return paths
+
+
+# --------------------------------------------------------------------------- statistics
+def bootstrap_mean_ci(values, n_resamples: int = BOOTSTRAP_RESAMPLES, level: float = 0.95, seed: int = 0):
+    """Mean over axis 0 (seeds) and its percentile-bootstrap CI, resampling seeds with replacement.
+
+    ``values`` is ``[seeds]`` or ``[seeds, T]`` (a curve per seed); NaNs are left out of
+    every mean, so a seed without data at some point does not count there. Returns
+    ``(mean, low, high)``, each a float or a ``[T]`` array. One seed (or one non-NaN
+    value) gives ``low == high == mean``. Resamples are multinomial counts per seed, so
+    each one costs a matrix product rather than a copy of the data.
+    """
+    v = np.asarray(values, np.float64)
+    scalar = v.ndim == 1
+    v = v.reshape(v.shape[0], -1)
+    ok = ~np.isnan(v)
+    filled = np.where(ok, v, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = filled.sum(0) / ok.sum(0)
+        n = v.shape[0]
+        if n <= 1:
+            low, high = mean.copy(), mean.copy()
+        else:
+            counts = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=n_resamples).astype(np.float64)
+            means = (counts @ filled) / (counts @ ok)
+            tail = 100 * (1 - level) / 2
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns stay NaN
+                low, high = np.nanpercentile(means, [tail, 100 - tail], axis=0)
+    if scalar:
+        return float(mean[0]), float(low[0]), float(high[0])
+    return mean, low, high
+
+
+def member_eval_curves(eval_df: pd.DataFrame) -> pd.DataFrame:
+    """Mean eval return per member (rows) and evaluation step (columns)."""
+    return eval_df.groupby(["member", "step"])["return"].mean().unstack("step").sort_index()
+
+
+def steps_to_solve(curves: pd.DataFrame, threshold: float | None) -> pd.Series:
+    """Per member: the step of its first evaluation whose mean return reaches ``threshold`` (NaN: never)."""
+    if threshold is None:
+        return pd.Series(np.nan, index=curves.index)
+    reached = curves.to_numpy() >= threshold
+    steps = curves.columns.to_numpy(np.float64)
+    first = np.where(reached.any(1), steps[reached.argmax(1)], np.nan)
+    return pd.Series(first, index=curves.index)
+
+
+def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Population, threshold: float | None) -> pd.DataFrame:
+    """One row per combination: final eval mean and 95% CI over seeds, solve statistics, final losses."""
+    curves = member_eval_curves(eval_df)
+    final = curves.iloc[:, -1]
+    solve_steps = steps_to_solve(curves, threshold)
+    last_losses = loss_df[loss_df["step"] == loss_df["step"].max()].set_index("member")
+    members = member_frame(population).set_index("member")
+    rows = []
+    for c, combo in enumerate(population.combinations):
+        ids = members.index[members["combination"] == c]
+        mean, low, high = bootstrap_mean_ci(final.loc[ids].to_numpy())
+        solved = solve_steps.loc[ids]
+        row = {"combination": c, **combo, "seeds": len(ids), "final_eval_return": mean, "ci95_low": low, "ci95_high": high}
+        row["solve_threshold"] = np.nan if threshold is None else threshold
+        row["solved_fraction"] = np.nan if threshold is None else float(solved.notna().mean())
+        row["median_steps_to_solve"] = float(solved.median()) if solved.notna().any() else np.nan
+        for name in ("critic_loss", "actor_loss", "q_mean"):
+            values = last_losses.reindex(ids)[name].to_numpy(np.float64)
+            row[f"final_{name}"] = float(np.nanmean(values)) if np.isfinite(values).any() else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def summary_markdown(summary: pd.DataFrame, swept: Sequence[str], title: str, threshold: float | None) -> str:
+    """The summary as a Markdown table, with a line that says what the numbers are."""
+    headers = ["#", *swept, "seeds", "final eval return", "95% CI"]
+    if threshold is not None:
+        headers += ["solved", "median steps to solve"]
+    headers += ["critic loss", "actor loss"]
+    lines = [f"## {title}", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    for _, r in summary.iterrows():
+        cells = [str(int(r["combination"])), *(f"{r[name]:g}" for name in swept), str(int(r["seeds"]))]
+        cells += [_num(r["final_eval_return"]), f"[{_num(r['ci95_low'])}, {_num(r['ci95_high'])}]"]
+        if threshold is not None:
+            cells += [f"{r['solved_fraction']:.0%}", _num(r["median_steps_to_solve"], ",.0f")]
+        cells += [_num(r["final_critic_loss"], ".3g"), _num(r["final_actor_loss"], ".3g")]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Final eval: mean over seeds of each seed's mean return at the last evaluation; 95% percentile-bootstrap CI over seeds."]
+    if threshold is not None:
+        lines.append(f"Solved: a seed's mean eval return reached {threshold:g} at some evaluation; median over solved seeds.")
+    else:
+        lines.append("No solve threshold is known for this environment.")
+    return "\n".join(lines) + "\n"
+
+
+def _num(x, fmt: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+# --------------------------------------------------------------------------- plots
+def combination_label(combo: Mapping[str, float]) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in combo.items()) or "all seeds"
+
+
+def _colours(n: int):
+    import matplotlib.pyplot as plt
+
+    cmap = plt.get_cmap("tab10" if n <= 10 else "viridis")
+    return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
+
+
+def _binned_training_returns(episodes_df: pd.DataFrame, total_steps: int, bins: int) -> tuple[np.ndarray, pd.DataFrame]:
+    """Mean training return per member (rows) and step bin (columns), and the bin centres."""
+    edges = np.linspace(0, total_steps, bins + 1)
+    which = np.clip(np.searchsorted(edges, episodes_df["step"].to_numpy(), side="left") - 1, 0, bins - 1)
+    binned = episodes_df.assign(bin=which).groupby(["member", "bin"])["return"].mean().unstack("bin")
+    return (edges[:-1] + edges[1:]) / 2, binned.reindex(columns=range(bins))
+
+
+def _band(ax, x, rows: np.ndarray, colour, label):
+    mean, low, high = bootstrap_mean_ci(rows)
+    finite = np.isfinite(mean)
+    ax.plot(x[finite], mean[finite], color=colour, label=label, lw=1.8)
+    ax.fill_between(x[finite], low[finite], high[finite], color=colour, alpha=0.2, lw=0)
+
+
+def plot_learning_curves(
+    eval_df: pd.DataFrame,
+    episodes_df: pd.DataFrame,
+    population: Population,
+    path: str | Path,
+    title: str,
+    total_steps: int,
+    threshold: float | None = None,
+    bins: int = 40,
+) -> Path:
+    """Eval return and binned training-episode return vs environment steps, per combination.
+
+    Lines are means over seeds and bands their 95% bootstrap CI. Training returns are
+    averaged per member within ``bins`` equal step bins before the seeds are combined,
+    which smooths them without mixing members.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = member_eval_curves(eval_df)
+    centres, train = _binned_training_returns(episodes_df, total_steps, bins)
+    members = member_frame(population).set_index("member")
+    fig, (ax_eval, ax_train) = plt.subplots(1, 2, figsize=(13, 4.8), constrained_layout=True)
+    for c, (combo, colour) in enumerate(zip(population.combinations, _colours(len(population.combinations)))):
+        ids = members.index[members["combination"] == c]
+        label = combination_label(combo)
+        _band(ax_eval, curves.columns.to_numpy(), curves.reindex(ids).to_numpy(), colour, label)
+        _band(ax_train, centres, train.reindex(ids).to_numpy(), colour, label)
+    for ax, what in ((ax_eval, "evaluation return (deterministic policy)"), (ax_train, "training episode return (binned)")):
+        if threshold is not None:
+            ax.axhline(threshold, color="grey", ls="--", lw=1, label=f"solve threshold {threshold:g}")
+        ax.set_xlabel("environment steps per member")
+        ax.set_ylabel("return")
+        ax.set_title(what)
+        ax.grid(alpha=0.3)
+    ax_eval.legend(fontsize="small", ncol=1 if len(population.combinations) <= 8 else 2)
+    fig.suptitle(f"{title}: mean over seeds, 95% bootstrap CI")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, title: str, threshold: float | None = None) -> Path:
+    """For a sweep of two fields: final eval mean (and solve rate) on the grid of their values."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows_field, cols_field = swept
+    panels = [("final_eval_return", "final eval return (mean over seeds)", "viridis", None)]
+    if threshold is not None:
+        panels.append(("solved_fraction", f"fraction of seeds solved (>= {threshold:g})", "Greens", (0.0, 1.0)))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 5), constrained_layout=True, squeeze=False)
+    for ax, (column, what, cmap, limits) in zip(axes[0], panels):
+        grid = summary.pivot_table(index=rows_field, columns=cols_field, values=column, aggfunc="mean", dropna=False)
+        data = grid.to_numpy(np.float64)
+        vmin, vmax = limits or (np.nanmin(data), np.nanmax(data))
+        image = ax.imshow(data, cmap=cmap, vmin=vmin, vmax=vmax, origin="lower", aspect="auto")
+        fig.colorbar(image, ax=ax, shrink=0.85)
+        for i, j in np.ndindex(data.shape):
+            if np.isfinite(data[i, j]):
+                dark = (data[i, j] - vmin) / ((vmax - vmin) or 1.0) < 0.5 if cmap == "viridis" else data[i, j] > 0.5
+                text = f"{data[i, j]:.0%}" if column == "solved_fraction" else f"{data[i, j]:.1f}"
+                ax.text(j, i, text, ha="center", va="center", color="white" if dark else "black", fontsize=9)
+        ax.set_xticks(range(len(grid.columns)), [f"{v:g}" for v in grid.columns])
+        ax.set_yticks(range(len(grid.index)), [f"{v:g}" for v in grid.index])
+        ax.set_xlabel(cols_field)
+        ax.set_ylabel(rows_field)
+        ax.set_title(what)
+    fig.suptitle(title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------- all of it
+def write_results(run_dir: str | Path, result, population: Population, title: str, total_steps: int, threshold: float | None):
+    """Write the tables, summary and plots of ``result`` into ``run_dir``; return ``(summary, markdown)``."""
+    run_dir = Path(run_dir)
+    episodes = episode_table(result.episodes, population)
+    evaluations = eval_table(result.evaluations, population)
+    losses = loss_table(result.losses, population)
+    write_table(episodes, run_dir / "episodes")
+    write_table(evaluations, run_dir / "eval")
+    write_table(losses, run_dir / "losses")
+    summary = summarise(evaluations, losses, population, threshold)
+    markdown = summary_markdown(summary, population.swept, title, threshold)
+    write_table(summary, run_dir / "summary")
+    (run_dir / "summary.md").write_text(markdown)
+    plot_learning_curves(evaluations, episodes, population, run_dir / "learning_curves.png", title, total_steps, threshold)
+    if len(population.swept) == 2:
+        plot_heatmap(summary, population.swept, run_dir / "heatmap.png", title, threshold)
+    return summary, markdown

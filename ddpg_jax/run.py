@@ -1,0 +1,511 @@
+"""The command line: ``python -m ddpg_jax.run config.py [options]`` trains a population into a run directory.
+
+Everything the user gives is checked before anything is written: a bad config file,
+an unknown or mistyped field, a value out of range, a sweep over a static field, an
+existing run directory or a bad ``--resume`` prints one ``error: ...`` line on stderr
+and exits with status 2, leaving no directory behind. Ctrl-C stops a run at its last
+checkpoint and exits with status 130; ``--resume RUN_DIR`` continues it and produces
+the same results as an uninterrupted run.
+
+The pieces are in their own modules: the host loop in :mod:`ddpg_jax.driver`, the
+checkpoint IO in :mod:`ddpg_jax.checkpoint`, the tables, summary and plots in
+:mod:`ddpg_jax.outputs`. This module only parses, validates and wires them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import difflib
+import json
+import os
+import re
+import runpy
+import shutil
+import sys
+import time
+import types
+from pathlib import Path
+from typing import Any, Mapping, Sequence, TextIO
+
+from ddpg_jax import checkpoint, driver, outputs
+from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
+from ddpg_jax.population import Population, make_population
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "name", "base_seed", "solve_threshold")
+_NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+
+
+class UsageError(Exception):
+    """Bad input from the user: reported as one ``error:`` line, exit status 2."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """Everything that defines a run, as read from a config file or a run's config.json."""
+
+    config: Config
+    sweep: dict = dataclasses.field(default_factory=dict)
+    sweep_mode: str = "grid"
+    seeds: int = 1
+    base_seed: int = 0
+    name: str = "run"
+    solve_threshold: float | None = None  # None: the environment's default, if known
+
+    def population(self) -> Population:
+        return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode)
+
+    @property
+    def threshold(self) -> float | None:
+        return self.solve_threshold if self.solve_threshold is not None else outputs.solve_threshold(self.config.env)
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name,
+            "config": self.config.to_dict(),
+            "sweep": self.sweep,
+            "sweep_mode": self.sweep_mode,
+            "seeds": self.seeds,
+            "base_seed": self.base_seed,
+            "solve_threshold": self.threshold,
+        }
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "RunSpec":
+        return cls(
+            config=Config(**d["config"]),
+            sweep=dict(d["sweep"]),
+            sweep_mode=d["sweep_mode"],
+            seeds=d["seeds"],
+            base_seed=d["base_seed"],
+            name=d["name"],
+            solve_threshold=d["solve_threshold"],
+        )
+
+
+# --------------------------------------------------------------------------- config files
+def load_config_file(path: str | Path) -> RunSpec:
+    """Execute a Python config file and read its ``config``, ``sweep``, ``seeds``, ... (see --help)."""
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"config file {str(path)!r} {'is a directory' if path.is_dir() else 'does not exist'}")
+    try:
+        namespace = runpy.run_path(str(path), run_name="__ddpg_jax_config__")
+    except SyntaxError as e:
+        raise UsageError(f"{path}:{e.lineno}: syntax error: {e.msg}") from None
+    except ConfigError as e:
+        raise UsageError(f"{path}: {e}") from None
+    except OSError as e:
+        raise UsageError(f"cannot read config file {str(path)!r}: {e.strerror or e}") from None
+    except Exception as e:
+        raise UsageError(f"{path} raised {type(e).__name__}: {e}") from None
+    _check_config_file_names(path, namespace)
+
+    config = namespace.get("config")
+    if config is None:
+        raise UsageError(f"{path} defines no `config`; assign one, e.g. `config = ddpg_jax.Config(noise='ou')`")
+    if not isinstance(config, Config):
+        raise UsageError(f"{path}: `config` must be a ddpg_jax.Config, got {type(config).__name__}")
+    sweep = namespace.get("sweep", {})
+    if not isinstance(sweep, Mapping):
+        raise UsageError(f"{path}: `sweep` must be a dict of field -> list of values, got {type(sweep).__name__}")
+    sweep = {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in sweep.items()}  # numpy arrays welcome
+    spec = RunSpec(
+        config=config,
+        sweep=sweep,
+        sweep_mode=_typed(path, namespace, "sweep_mode", str, "grid"),
+        seeds=_typed(path, namespace, "seeds", int, 1),
+        base_seed=_typed(path, namespace, "base_seed", int, 0),
+        name=_typed(path, namespace, "name", str, path.stem),
+        solve_threshold=_typed(path, namespace, "solve_threshold", (int, float), None),
+    )
+    if not _NAME_PATTERN.match(spec.name):
+        raise UsageError(f"{path}: name {spec.name!r} must be letters, digits, '.', '_' or '-' (it names the run directory)")
+    return spec
+
+
+def _typed(path, namespace, key, types_, default):
+    value = namespace.get(key, default)
+    if value is not default and (isinstance(value, bool) or not isinstance(value, types_)):
+        want = types_.__name__ if isinstance(types_, type) else " or ".join(t.__name__ for t in types_)
+        raise UsageError(f"{path}: `{key}` must be {want}, got {value!r}")
+    return value
+
+
+def _check_config_file_names(path, namespace) -> None:
+    """A misspelt top-level name (``sweeps = ...``) would be silently ignored: refuse it."""
+    for key, value in namespace.items():
+        if key.startswith("_") or key in CONFIG_FILE_NAMES or isinstance(value, (types.ModuleType, type, types.FunctionType)):
+            continue
+        close = difflib.get_close_matches(key, CONFIG_FILE_NAMES, n=1, cutoff=0.8)
+        if close:
+            raise UsageError(f"{path} defines {key!r}, which is not read; did you mean {close[0]!r}?")
+
+
+# --------------------------------------------------------------------------- --set
+def parse_value(name: str, text: str) -> Any:
+    """``text`` as a value of field ``name``, typed by the field's default."""
+    check_field_name(name)
+    kind = type(FIELDS[name].default)
+    try:
+        if kind is bool:
+            lowered = text.strip().lower()
+            if lowered not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError
+            return lowered in ("true", "1", "yes")
+        if kind is int:
+            try:
+                return int(text)
+            except ValueError:
+                value = float(text)  # 1e5 is a fine way to write an int
+                if not value.is_integer():
+                    raise
+                return int(value)
+        if kind is float:
+            return float(text)
+        if kind is tuple:
+            parts = [p for p in text.strip().strip("()[]").split(",") if p.strip()]
+            if not parts:
+                raise ValueError
+            return tuple(int(p) for p in parts)
+        return text
+    except ValueError:
+        example = {int: "an integer", float: "a number", tuple: "comma-separated integers, e.g. 64,64", bool: "true or false"}
+        raise UsageError(f"--set {name}={text}: {name} takes {example.get(kind, kind.__name__)}") from None
+
+
+def parse_assignments(assignments: Sequence[str]) -> dict[str, Any]:
+    changes = {}
+    for item in assignments:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise UsageError(f"--set {item!r}: expected field=value, e.g. --set batch_size=64")
+        try:
+            changes[name.strip()] = parse_value(name.strip(), text)
+        except ConfigError as e:
+            raise UsageError(f"--set {item}: {e}") from None
+    return changes
+
+
+def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None) -> RunSpec:
+    swept = sorted(set(changes) & set(spec.sweep))
+    if swept:
+        raise UsageError(f"--set {swept[0]} has no effect: the sweep sets {swept[0]} (edit the sweep instead)")
+    try:
+        config = spec.config.replace(**changes) if changes else spec.config
+    except ConfigError as e:
+        raise UsageError(f"invalid config: {e}") from None
+    return dataclasses.replace(spec, config=config, seeds=spec.seeds if seeds is None else seeds)
+
+
+# --------------------------------------------------------------------------- run directories
+def read_run_dir(run_dir: str | Path) -> tuple[RunSpec, dict]:
+    """The spec of an existing run and its whole config.json, for ``--resume``."""
+    path = Path(run_dir) / outputs.CONFIG_FILE
+    if not path.is_file():
+        raise UsageError(f"{str(run_dir)!r} is not a run directory (it has no {outputs.CONFIG_FILE})")
+    try:
+        record = json.loads(path.read_text())
+        return RunSpec.from_json(record), record
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
+
+
+def default_run_dir(name: str) -> Path:
+    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def check_out_dir(run_dir: Path, force: bool) -> None:
+    """An existing directory may only be replaced with --force, and only if it is a run or empty."""
+    if not run_dir.exists():
+        return
+    if not run_dir.is_dir():
+        raise UsageError(f"{str(run_dir)!r} exists and is not a directory")
+    is_run = (run_dir / outputs.CONFIG_FILE).is_file()
+    empty = not any(run_dir.iterdir())
+    if not force and not empty:
+        raise UsageError(f"run directory {str(run_dir)!r} already exists; pass --force to replace it, or --resume to continue it")
+    if force and not (is_run or empty):
+        raise UsageError(f"{str(run_dir)!r} is not a run directory; refusing to delete it, even with --force")
+
+
+def _population(spec: RunSpec) -> Population:
+    try:
+        return spec.population()
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def _trainer(config: Config):
+    """Build the trainer now (cheap: nothing compiles yet) so that a bad environment fails before any write."""
+    from ddpg_jax.train import make_train
+
+    try:
+        return make_train(config)
+    except (ValueError, KeyError) as e:
+        raise UsageError(f"cannot build environment {config.env!r}: {e}") from None
+
+
+# --------------------------------------------------------------------------- progress
+class ProgressBar:
+    """A one-line text progress bar, redrawn once per chunk: the driver's ``progress_fn``.
+
+    On a terminal the line is redrawn in place; elsewhere (a log file, CI) each update
+    is a new line.
+    """
+
+    def __init__(self, stream: TextIO | None = None, width: int = 24):
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.started = time.perf_counter()
+        self.in_place = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._drawn = False
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        done = metrics["agent_steps"] / metrics["agent_steps_total"]
+        elapsed = time.perf_counter() - self.started
+        this_run = (metrics["agent_steps"] - metrics["agent_steps_start"]) / metrics["agent_steps_total"]
+        filled = int(round(done * self.width))
+        parts = [f"[{'#' * filled}{'-' * (self.width - filled)}] {done:4.0%}"]
+        if metrics["num_slices"] > 1:
+            parts.append(f"slice {metrics['slice'] + 1}/{metrics['num_slices']}")
+        parts += [
+            f"{metrics['env_steps']:,}/{metrics['env_steps_total']:,} env steps",
+            f"{_si(metrics['time/agent_steps_per_second'])} agent-steps/s",
+            f"eval {metrics['eval/episode_return']:.2f}",
+            f"train {metrics['train/episode_return']:.2f}",
+            f"{_clock(elapsed)} elapsed, ETA {_clock(elapsed * (1 - done) / this_run) if this_run else '?'}",
+        ]
+        self._write(" | ".join(parts))
+
+    def note(self, text: str) -> None:
+        self._write(text)
+
+    def close(self) -> None:
+        if self.in_place and self._drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+        self._drawn = False
+
+    def _write(self, line: str) -> None:
+        self.stream.write(f"\r{line}\033[K" if self.in_place else line + "\n")
+        self.stream.flush()
+        self._drawn = True
+
+
+def _si(x: float) -> str:
+    for unit, scale in (("M", 1e6), ("k", 1e3)):
+        if abs(x) >= scale:
+            return f"{x / scale:.1f}{unit}"
+    return f"{x:.0f}"
+
+
+def _clock(seconds: float) -> str:
+    minutes, s = divmod(int(round(seconds)), 60)
+    h, m = divmod(minutes, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+# --------------------------------------------------------------------------- argparse
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, our format, no usage dump
+        raise UsageError(f"{message} (see --help)")
+
+
+def fields_help() -> str:
+    """The config fields with their defaults and docs, static then sweepable."""
+
+    def block(title, names):
+        lines = [title]
+        for name in names:
+            default = FIELDS[name].default
+            lines.append(f"  {name} = {default!r}\n      {field_doc(name)}")
+        return "\n".join(lines)
+
+    return "\n\n".join(
+        [
+            block("static fields (set with --set; fixed for the whole population, each value is a new compile):", STATIC_FIELDS),
+            block("sweepable fields (set with --set, or swept per member in the config file's `sweep`):", SWEEPABLE_FIELDS),
+        ]
+    )
+
+
+CONFIG_FILE_HELP = """\
+a config file is Python that defines:
+  config = ddpg_jax.Config(...)       required: the base configuration
+  sweep = {"ou_theta": [0.15, 0.25]}   optional: sweepable field -> list of values
+  sweep_mode = "grid" | "zip"          optional: Cartesian product (default) or pairwise
+  seeds = 5                            optional: seeds per combination (default 1)
+  base_seed = 0                        optional: first seed
+  name = "mountaincar-theta"           optional: names the run directory (default: file stem)
+  solve_threshold = 90.0               optional: overrides the environment's known threshold
+
+the run directory holds config.json, episodes.csv, eval.csv, losses.csv, summary.csv/.md,
+learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
+ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
+
+exit status: 0 done, 2 bad input (nothing written), 130 interrupted (resume with --resume)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="python -m ddpg_jax.run",
+        description="Train a population of DDPG agents (seeds x swept hyperparameters) in one compiled program.",
+        epilog=CONFIG_FILE_HELP + "\n\n" + fields_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("config_file", nargs="?", help="Python config file (see below); omit with --resume")
+    parser.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
+                        help="override a config field, typed by the field: --set batch_size=64 --set hidden_sizes=64,64 (repeatable)")
+    parser.add_argument("--seeds", type=int, help="seeds per combination (overrides the file's `seeds`)")
+    parser.add_argument("--out", type=Path, help="run directory (default: runs/<name>-<timestamp>)")
+    parser.add_argument("--force", action="store_true", help="replace an existing run directory")
+    parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
+    parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
+    return parser
+
+
+# --------------------------------------------------------------------------- main
+@dataclasses.dataclass
+class _Plan:
+    """A validated run, ready to execute: nothing has been written yet."""
+
+    spec: RunSpec
+    population: Population
+    trainer: Any
+    run_dir: Path
+    resuming: bool
+    record: dict
+
+
+def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
+    """Validate everything the user gave; raise :class:`UsageError` before any write."""
+    if args.checkpoint_every < 1:
+        raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if args.resume is not None:
+        given = [flag for flag, on in (("a config file", args.config_file), ("--set", args.assignments), ("--seeds", args.seeds is not None),
+                                       ("--out", args.out), ("--force", args.force)) if on]
+        if given:
+            raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
+        spec, record = read_run_dir(args.resume)
+        complete = (args.resume / outputs.SUMMARY_FILE).exists() and not checkpoint.checkpoint_path(args.resume).exists()
+        if complete:
+            raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
+        try:
+            checkpoint.load_checkpoint_meta(args.resume)  # readable? (the driver checks it belongs to this run)
+        except checkpoint.CheckpointError as e:
+            raise UsageError(str(e)) from None
+        population = _population(spec)
+        return _Plan(spec, population, _trainer(spec.config), args.resume, True, record)
+
+    if args.config_file is None:
+        raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
+    spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
+    population = _population(spec)
+    run_dir = args.out if args.out is not None else default_run_dir(spec.name)
+    check_out_dir(run_dir, args.force)
+    trainer = _trainer(spec.config)
+    record = {
+        **spec.to_json(),
+        "config_file": str(Path(args.config_file).absolute()),
+        "members": population.member_table(),
+        "command": [sys.executable, "-m", "ddpg_jax.run", *argv],
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "environment": outputs.environment_info(),
+    }
+    return _Plan(spec, population, trainer, run_dir, False, record)
+
+
+def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """Create the run directory, train, and write the results."""
+    run_dir = plan.run_dir
+    if plan.resuming:
+        plan.record.setdefault("resumed", []).append(
+            {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv]}
+        )
+    elif run_dir.exists():
+        shutil.rmtree(run_dir)  # check_out_dir allowed it: --force on a run directory, or an empty one
+    run_dir.mkdir(parents=True, exist_ok=True)
+    checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
+
+    config, population = plan.spec.config, plan.population
+    progress = None if args.quiet else ProgressBar()
+    if progress:
+        resumed_from = driver.describe_checkpoint(run_dir) if plan.resuming else None
+        progress.note(
+            f"{'resuming' if plan.resuming else 'training'} {population.size} members x {config.total_steps:,} env steps"
+            f"{f' ({resumed_from})' if resumed_from else ''} -> {run_dir}; the first chunk includes compilation"
+        )
+    try:
+        result = driver.run_population(
+            config, population, progress_fn=progress, checkpoint_dir=run_dir,
+            checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
+        )
+        if progress:
+            progress.close()
+        markdown = write_run_results(run_dir, plan.spec, population, result)
+    except KeyboardInterrupt:  # the checkpoint stays until every result is written, so --resume always works
+        if progress:
+            progress.close()  # end the bar's line before the message
+        saved = driver.describe_checkpoint(run_dir) or "no chunk finished yet"
+        print(f"interrupted ({saved}); continue with: python -m ddpg_jax.run --resume {run_dir}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.quiet:
+        t = result.timings
+        print(markdown)
+        if t["chunks"]:
+            trained = t["agent_steps_trained"]
+            print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
+                  f"first chunk {t['first_chunk']:.1f} s, compilation included)")
+        print(f"results in {run_dir}")
+    return 0
+
+
+def write_run_results(run_dir: Path, spec: RunSpec, population: Population, result: driver.RunResult) -> str:
+    """Tables, summary, plots, params and timings; then drop the checkpoint. Returns the summary's Markdown."""
+    config = spec.config
+    _, markdown = outputs.write_results(run_dir, result, population, f"{spec.name}: {config.env}", config.total_steps, spec.threshold)
+    checkpoint.save_params(run_dir, result.params)
+    checkpoint.write_json_atomic(run_dir / outputs.TIMINGS_FILE, result.timings)
+    checkpoint.remove_checkpoint(run_dir)  # every result is written: the resume point is no longer needed
+    return markdown
+
+
+def _enable_compile_cache(args: argparse.Namespace) -> None:
+    """Keep compiled programs on disk, so that a rerun or a --resume skips the compile.
+
+    Respects a cache the user configured (JAX_COMPILATION_CACHE_DIR, or jax.config).
+    """
+    import jax
+
+    if args.no_compile_cache or jax.config.jax_compilation_cache_dir is not None:
+        return
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    jax.config.update("jax_compilation_cache_dir", str(base / "ddpg_jax" / "xla"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The entry point; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(argv)
+        plan = prepare(args, argv)
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    _enable_compile_cache(args)
+    return execute(plan, args, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

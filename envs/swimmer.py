@@ -1,0 +1,334 @@
+"""Gymnasium's ``Swimmer-v5`` on MuJoCo MJX, step for step as Gymnasium's.
+
+Gymnasium's reference is ``gymnasium/envs/mujoco/swimmer_v5.py`` on top of
+``mujoco_env.py``, wrapped in ``TimeLimit(max_episode_steps=1000)``. Per env step:
+
+    ctrl       = action                        # raw; MuJoCo clamps it to ctrlrange [-1, 1]
+    4 x mj_step                                # frame_skip=4, RK4, timestep 0.01 -> dt = 0.04
+    x_velocity = (qpos_after[0] - qpos_before[0]) / dt
+    reward     = forward_reward_weight * x_velocity - ctrl_cost_weight * sum(action**2)
+    obs        = concat(qpos[2:], qvel)         # 8 values (10 with the positions)
+    terminated = False                          # truncated at 1000 steps by the time limit
+
+and a reset draws ``qpos = init_qpos + U(-0.1, 0.1)``, ``qvel = init_qvel + U(-0.1, 0.1)``
+(uniform for both) and calls ``mj_forward``.
+
+Physics
+-------
+The model is ``envs/assets/swimmer.xml``, Gymnasium's file vendored unmodified. It
+asks for the RK4 integrator and for fluid forces (``density=4000``,
+``viscosity=0.1``) with the default *inertia-box* fluid model, which is what
+makes the swimmer swim. The MJX JAX backend (mujoco-mjx 3.x) implements both:
+
+* ``mjx.step`` dispatches ``integrator="RK4"`` to ``forward.rungekutta4``, the
+  same Butcher tableau and the same ``mj_advance`` as C MuJoCo's ``mj_RungeKutta``;
+* ``passive.passive`` adds ``_inertia_box_fluid_model`` (viscous Stokes terms
+  plus quadratic drag on the equivalent inertia box), as C's
+  ``mj_inertiaBoxFluidModel``;
+* ``fwd_actuation`` clamps ``ctrl`` to ``actuator_ctrlrange`` when
+  ``ctrllimited``, as C does, so the raw action is passed as ``ctrl``;
+* the two motor-joint limits (+-100 degrees) go through MJX's Newton solver.
+
+``tests/test_swimmer.py`` checks all of this against CPU ``mujoco.mj_step`` and
+``gymnasium.make("Swimmer-v5")`` in float64: trajectories agree to ~1e-13, so no
+piece of the physics had to be re-implemented here. What MJX does get wrong
+*silently* is the other fluid model: it ignores ``geom_fluid`` and always uses
+the inertia box, so a geom with ``fluidshape="ellipsoid"`` would give different
+forces with no error. :func:`validate_model` refuses such a model, and a model
+whose integrator is not RK4 (Swimmer's dynamics and the parity tests assume it).
+
+The implementation is pinned to MJX's JAX backend (``impl="jax"``): the checks
+above are about that code, and on a GPU with Warp installed MJX could otherwise
+pick its Warp backend.
+
+Two front ends share one implementation of the math (:class:`Swimmer`'s
+``reset_data`` / ``physics_step`` / ``obs_from_data``):
+
+* :class:`Swimmer`, a gymnax ``Environment`` (gymnax >= 1.0 API, like
+  ``envs/mountain_car.py``), for ``jax.vmap``/``lax.scan`` training loops;
+* :class:`SwimmerBrax`, a ``brax.envs.base.Env`` registered as
+  ``"ddpg_jax_swimmer"`` in brax's environment registry.
+
+Precision follows JAX: float32 by default, float64 under ``jax_enable_x64``. The
+MJX model is put on the device when the environment is built, in the precision
+active then, and the environment refuses to be traced in the other one (mixing
+a float64 model with float32 data, or the reverse, silently changes precision).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs import base as brax_base
+from brax.envs import register_environment
+from flax import struct
+from gymnax.environments import environment, spaces
+from mujoco import mjx
+
+DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "swimmer.xml")
+"""Path of the vendored, unmodified Gymnasium ``swimmer.xml``."""
+
+
+def validate_model(model: mujoco.MjModel) -> None:
+    """Refuse a model that MJX's JAX backend would simulate differently from MuJoCo.
+
+    Raises:
+        ValueError: if any geom asks for the ellipsoid fluid model (MJX ignores
+            ``geom_fluid`` and silently applies the inertia-box model instead), or if
+            the integrator is not RK4 (the integrator Swimmer-v5 uses, and the one
+            whose MJX implementation the parity tests cover).
+    """
+    # geom_fluid[:, 0] is fluidshape: 0 = none (body uses the inertia box), 1 = ellipsoid.
+    ellipsoid = np.flatnonzero(model.geom_fluid[:, 0] != 0)
+    if ellipsoid.size:
+        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(i)) or f"#{i}" for i in ellipsoid]
+        raise ValueError(
+            f"geoms {names} use fluidshape='ellipsoid'; MJX's JAX backend only implements "
+            "the inertia-box fluid model and would silently apply that instead. Remove "
+            "fluidshape (or set fluidshape='none') to use the inertia-box model."
+        )
+    if model.opt.integrator != mujoco.mjtIntegrator.mjINT_RK4:
+        got = mujoco.mjtIntegrator(model.opt.integrator).name
+        raise ValueError(
+            f"Swimmer expects integrator='RK4' (as Gymnasium's swimmer.xml), got {got}; "
+            "the dynamics and the MJX parity checks assume RK4."
+        )
+
+
+@struct.dataclass
+class EnvState(environment.EnvState):
+    """The MJX physics state and the number of env steps taken in the episode."""
+
+    data: mjx.Data
+    time: jax.Array
+
+
+@struct.dataclass
+class EnvParams(environment.EnvParams):
+    """Gymnasium registers Swimmer-v5 with ``max_episode_steps=1000``."""
+
+    max_steps_in_episode: int = 1000
+
+
+class Swimmer(environment.Environment[EnvState, EnvParams]):
+    """Gymnasium's ``Swimmer-v5`` as a pure-functional gymnax environment on MJX.
+
+    Args:
+        xml_file: MJCF model; defaults to the vendored Gymnasium ``swimmer.xml``.
+        frame_skip: MuJoCo steps per env step (``dt = frame_skip * timestep``).
+        forward_reward_weight: weight of the forward velocity in the reward.
+        ctrl_cost_weight: weight of ``sum(action**2)`` (raw action) in the reward.
+        reset_noise_scale: half-width of the uniform reset noise on qpos and qvel.
+        exclude_current_positions_from_observation: drop ``qpos[:2]`` (x, y).
+
+    The keyword arguments are Gymnasium's (``gymnasium.make("Swimmer-v5", **kwargs)``)
+    except ``default_camera_config``, which only concerns rendering.
+    """
+
+    def __init__(
+        self,
+        xml_file: str = DEFAULT_XML,
+        frame_skip: int = 4,
+        forward_reward_weight: float = 1.0,
+        ctrl_cost_weight: float = 1e-4,
+        reset_noise_scale: float = 0.1,
+        exclude_current_positions_from_observation: bool = True,
+    ):
+        super().__init__()
+        if int(frame_skip) < 1:
+            raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
+        self.xml_file = str(xml_file)
+        self.frame_skip = int(frame_skip)
+        self.forward_reward_weight = float(forward_reward_weight)
+        self.ctrl_cost_weight = float(ctrl_cost_weight)
+        self.reset_noise_scale = float(reset_noise_scale)
+        self.exclude_current_positions_from_observation = bool(exclude_current_positions_from_observation)
+
+        self.mj_model = mujoco.MjModel.from_xml_path(self.xml_file)
+        validate_model(self.mj_model)
+        self.x64 = bool(jax.config.jax_enable_x64)
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        # Gymnasium: init_qpos/init_qvel are the state of a fresh MjData (qpos0, 0).
+        data = mujoco.MjData(self.mj_model)
+        self.init_qpos = data.qpos.copy()
+        self.init_qvel = data.qvel.copy()
+        # Same expression as MujocoEnv.dt, so the reward divides by the same float.
+        self.dt = self.mj_model.opt.timestep * self.frame_skip
+        self._obs_size = self.mj_model.nq + self.mj_model.nv - 2 * self.exclude_current_positions_from_observation
+
+    # ----------------------------------------------------------------- shared math
+    # One implementation of the physics, reward and observation, used by both the
+    # gymnax front end (step_env/reset_env) and the brax one (SwimmerBrax).
+
+    def _check_precision(self) -> None:
+        if bool(jax.config.jax_enable_x64) != self.x64:
+            built = "float64 (jax_enable_x64 on)" if self.x64 else "float32 (jax_enable_x64 off)"
+            raise RuntimeError(
+                f"this Swimmer's MJX model was built in {built} and must be used in the "
+                "same precision; build a new Swimmer after changing jax_enable_x64."
+            )
+
+    def reset_data(self, key: jax.Array) -> mjx.Data:
+        """Gymnasium's ``reset_model``: uniform noise on qpos and qvel, then ``mj_forward``."""
+        self._check_precision()
+        key_qpos, key_qvel = jax.random.split(key)
+        data = mjx.make_data(self.mj_model, impl="jax")
+        dtype = data.qpos.dtype
+        lo, hi = -self.reset_noise_scale, self.reset_noise_scale
+        qpos = jnp.asarray(self.init_qpos, dtype) + jax.random.uniform(
+            key_qpos, (self.mj_model.nq,), dtype, minval=lo, maxval=hi
+        )
+        qvel = jnp.asarray(self.init_qvel, dtype) + jax.random.uniform(
+            key_qvel, (self.mj_model.nv,), dtype, minval=lo, maxval=hi
+        )
+        return self.set_state(data, qpos, qvel)
+
+    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
+        """Gymnasium's ``MujocoEnv.set_state``: write qpos/qvel, then ``mj_forward``."""
+        self._check_precision()
+        dtype = data.qpos.dtype
+        data = data.replace(qpos=jnp.asarray(qpos, dtype), qvel=jnp.asarray(qvel, dtype))
+        return mjx.forward(self.mjx_model, data)
+
+    def obs_from_data(self, data: mjx.Data) -> jax.Array:
+        """``concat(qpos[2:], qvel)``, or ``concat(qpos, qvel)`` with the positions."""
+        qpos = data.qpos[2:] if self.exclude_current_positions_from_observation else data.qpos
+        return jnp.concatenate([qpos, data.qvel])
+
+    def physics_step(self, data: mjx.Data, action: jax.Array) -> tuple[mjx.Data, jax.Array, dict[str, jax.Array]]:
+        """One env step: ``frame_skip`` MJX steps with ``ctrl = action``, reward and info.
+
+        The raw action goes into ``ctrl`` (MJX clamps it to ``ctrlrange`` inside the
+        physics, as MuJoCo does) and into the control cost, as in Gymnasium.
+        """
+        self._check_precision()
+        action = jnp.asarray(action, data.ctrl.dtype).reshape(data.ctrl.shape)
+        xy_before = data.qpos[:2]
+        data = data.replace(ctrl=action)
+        # fori_loop, not a Python loop: the (large) RK4 step body is traced and
+        # compiled once, and stays one loop under vmap/scan.
+        data = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.mjx_model, d), data)
+        xy_after = data.qpos[:2]
+        xy_velocity = (xy_after - xy_before) / self.dt
+        reward_forward = self.forward_reward_weight * xy_velocity[0]
+        ctrl_cost = self.ctrl_cost_weight * jnp.sum(jnp.square(action))
+        reward = reward_forward - ctrl_cost
+        info = {
+            "x_position": xy_after[0],
+            "y_position": xy_after[1],
+            "distance_from_origin": jnp.linalg.norm(xy_after),
+            "x_velocity": xy_velocity[0],
+            "y_velocity": xy_velocity[1],
+            "reward_forward": reward_forward,
+            "reward_ctrl": -ctrl_cost,
+        }
+        return data, reward, info
+
+    # ---------------------------------------------------------------- gymnax API
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    def step_env(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[str, Any]]:
+        del key, params  # deterministic dynamics; the time limit is gymnax's truncation
+        data, reward, info = self.physics_step(state.data, action)
+        state = EnvState(data=data, time=state.time + 1)
+        return self.get_obs(state), state, reward, jnp.bool_(False), info
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        del params
+        state = EnvState(data=self.reset_data(key), time=jnp.int32(0))
+        return self.get_obs(state), state
+
+    def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
+        return self.obs_from_data(state.data)
+
+    def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        return jnp.bool_(False)  # Swimmer never terminates
+
+    @property
+    def name(self) -> str:
+        return "Swimmer-v5"
+
+    @property
+    def num_actions(self) -> int:
+        return self.mj_model.nu
+
+    @property
+    def observation_size(self) -> int:
+        return self._obs_size
+
+    def action_space(self, params: EnvParams | None = None) -> spaces.Box:
+        # Gymnasium: Box(ctrlrange[:, 0], ctrlrange[:, 1], float32).
+        low, high = self.mj_model.actuator_ctrlrange.astype(np.float32).T
+        return spaces.Box(low=jnp.asarray(low), high=jnp.asarray(high), shape=(self.mj_model.nu,), dtype=jnp.float32)
+
+    def observation_space(self, params: EnvParams | None = None) -> spaces.Box:
+        return spaces.Box(-jnp.inf, jnp.inf, shape=(self._obs_size,), dtype=jnp.float32)
+
+
+class SwimmerBrax(brax_base.Env):
+    """``Swimmer-v5`` as a brax environment (``backend="mjx"``), sharing :class:`Swimmer`'s math.
+
+    ``State.pipeline_state`` is the ``mjx.Data``; ``metrics`` carries Gymnasium's
+    info entries (``x_position``, ``x_velocity``, ``reward_forward``, ``reward_ctrl``,
+    ...). ``done`` is always 0: the swimmer never terminates, and episode length is
+    left to brax's ``EpisodeWrapper`` (use ``episode_length=1000``) as brax does for
+    its own environments. The same key gives the same initial state as
+    ``Swimmer.reset_env``. Constructor arguments are :class:`Swimmer`'s.
+    """
+
+    def __init__(self, **kwargs: Any):
+        self.swimmer = Swimmer(**kwargs)
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        data = self.swimmer.reset_data(rng)
+        zero = jnp.zeros((), data.qpos.dtype)
+        # The step's metrics with zero values, so reset and step states have one structure.
+        metrics = dict.fromkeys(
+            ("x_position", "y_position", "distance_from_origin", "x_velocity", "y_velocity", "reward_forward", "reward_ctrl"),
+            zero,
+        )
+        xy = data.qpos[:2]
+        metrics.update(x_position=xy[0], y_position=xy[1], distance_from_origin=jnp.linalg.norm(xy))
+        return brax_base.State(
+            pipeline_state=data, obs=self.swimmer.obs_from_data(data), reward=zero, done=zero, metrics=metrics
+        )
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        data, reward, info = self.swimmer.physics_step(state.pipeline_state, action)
+        metrics = {**state.metrics, **info}
+        return state.replace(
+            pipeline_state=data,
+            obs=self.swimmer.obs_from_data(data),
+            reward=reward,
+            done=jnp.zeros_like(state.done),
+            metrics=metrics,
+        )
+
+    @property
+    def observation_size(self) -> int:
+        return self.swimmer.observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.swimmer.num_actions
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self.swimmer.dt
+
+
+register_environment("ddpg_jax_swimmer", SwimmerBrax)
