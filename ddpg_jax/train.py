@@ -86,6 +86,13 @@ class Trainer(NamedTuple):
     act: Callable  # (actor params, obs) -> deterministic action
     env: Any
     env_params: Any
+    unjitted: "PopulationFunctions"  # init/chunk/train before jit, for wrappers such as shard_map
+
+
+class PopulationFunctions(NamedTuple):
+    init: Callable
+    chunk: Callable
+    train: Callable
 
 
 def make_train(config: Config, env=None, env_params=None) -> Trainer:
@@ -240,6 +247,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         act=jax.jit(act),
         env=env,
         env_params=env_params,
+        unjitted=PopulationFunctions(init, chunk, train),
     )
 
 

@@ -1,0 +1,96 @@
+"""GPU throughput: our trainer, its ceilings, and rejax's TD3, on one card, in one table.
+
+* ours: agent-steps/s of the whole trainer (one env step + one DDPG update of the
+  report's Table I networks, 256x256, batch 128, per agent) and its compile time;
+* update ceiling: the same vmapped DDPG update alone on random minibatches;
+* physics ceiling (Swimmer): the vmapped MJX Swimmer step alone;
+* rejax: TD3 configured as DDPG (see ``benchmarks/rejax_td3.py``), in its own interpreter.
+
+    python benchmarks/gpu.py --part mountaincar --populations 1,16,128,1024,4096
+    python benchmarks/gpu.py --part swimmer --populations 1,16,128,256
+    python benchmarks/gpu.py --part rejax --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import header, print_table  # noqa: E402
+from env_throughput import jax_env_rate  # noqa: E402
+from train_throughput import trainer_rate, update_ceiling  # noqa: E402
+
+import envs  # noqa: E402
+from ddpg_jax import Config  # noqa: E402
+
+
+def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
+    config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=1, learning_starts=0)
+    env, params = envs.make(env_name)
+    obs_dim = env.observation_space(params).shape[0]
+    action_dim = env.action_space(params).shape[0]
+    rows = []
+    for p in populations:
+        rate, compile_s = trainer_rate(config, p)
+        ceiling = update_ceiling(config, p, obs_dim, action_dim, steps=min(chunk_steps, 500))
+        row = {"env": env_name.split("-")[0], "population": p, "ours agent-steps/s": rate, "update ceiling": ceiling}
+        if physics:
+            row["physics ceiling"] = jax_env_rate(env, params, p, 200)
+            row["ours / lower ceiling"] = rate / min(ceiling, row["physics ceiling"])
+        else:
+            row["ours / ceiling"] = rate / ceiling
+        row["compile s"] = compile_s
+        rows.append(row)
+        print(f"# {env_name} population {p}: {row}", flush=True)
+    return rows
+
+
+def rejax_rows(populations, steps: int, site: str, hidden: str):
+    env = dict(os.environ, PYTHONPATH=f"{site}:{os.environ.get('PYTHONPATH', '')}")
+    cmd = [sys.executable, str(Path(__file__).parent / "rejax_td3.py"), "--populations", ",".join(map(str, populations)),
+           "--steps", str(steps), "--hidden", hidden]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    rows = []
+    for line in out.stdout.splitlines():
+        if line.startswith("{"):
+            rec = json.loads(line)
+            if "population" in rec:
+                rows.append({"rejax TD3 hidden": rec["hidden"], "population": rec["population"],
+                             "critics": rec["num_critics"], "agent-steps/s": rec["agent_steps_per_s"], "compile s": rec["compile_s"]})
+    if out.returncode:
+        print(out.stderr[-3000:], file=sys.stderr)
+    return rows
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "rejax"], required=True)
+    parser.add_argument("--populations", default="1,16,128,1024,4096")
+    parser.add_argument("--chunk-steps", type=int, default=1000)
+    parser.add_argument("--rejax-site", default="/tmp/rejax_site")
+    parser.add_argument("--rejax-hidden", default="64,256")
+    parser.add_argument("--json", help="also write the rows to this file")
+    args = parser.parse_args(argv)
+    pops = [int(x) for x in args.populations.split(",")]
+    header(f"benchmarks/gpu.py --part {args.part}")
+    if args.part == "mountaincar":
+        rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
+    elif args.part == "swimmer":
+        rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
+    else:
+        rows = rejax_rows(pops, args.chunk_steps * 2, args.rejax_site, args.rejax_hidden)
+    print_table(rows)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    print(f"# {jax.devices()[0].device_kind}")
+
+
+if __name__ == "__main__":
+    main()

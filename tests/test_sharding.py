@@ -1,0 +1,69 @@
+"""Sharding the population over devices: 4 forced host devices, in a subprocess.
+
+``--xla_force_host_platform_device_count`` must be set before jax starts, so each test
+runs a small script in a fresh interpreter and the rest of the suite keeps one device.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import jax, numpy as np
+    from ddpg_jax import Config, make_population, make_train, member_keys
+    from ddpg_jax.sharding import make_mesh, pad_members, padded_size, shard_trainer
+
+    assert jax.device_count() == 4, jax.devices()
+    cfg = Config(total_steps=400, eval_every=200, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=int(sys.argv[1]))
+    trainer = make_train(cfg)
+
+    # Unsharded reference: the whole population on one device.
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    for _ in range(cfg.num_chunks):
+        state, metrics = trainer.chunk(state, pop.hparams)
+
+    mesh = make_mesh()
+    n = padded_size(pop.size, mesh)
+    keys, hp = pad_members(member_keys(pop.seeds), n), pad_members(pop.hparams, n)
+    sharded = shard_trainer(trainer, mesh)
+    s_state = sharded.init(keys, hp)
+    for _ in range(cfg.num_chunks):
+        s_state, s_metrics = sharded.chunk(s_state, hp)
+    devices_used = len({d for leaf in jax.tree.leaves(s_state.members) for d in leaf.devices()})
+    diff = max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)[: pop.size])))
+               for a, b in zip(jax.tree.leaves(state.members.agent), jax.tree.leaves(s_state.members.agent)))
+    eval_diff = float(np.max(np.abs(np.asarray(metrics.evaluation.episode_return)
+                                    - np.asarray(s_metrics.evaluation.episode_return)[: pop.size])))
+    _, whole = sharded.train(keys, hp)
+    whole_diff = float(np.max(np.abs(np.asarray(whole.evaluation.episode_return)[-1, : pop.size]
+                                     - np.asarray(metrics.evaluation.episode_return))))
+    print(json.dumps(dict(members=pop.size, padded=n, devices_used=devices_used, param_diff=diff,
+                          eval_diff=eval_diff, whole_diff=whole_diff)))
+    """
+)
+
+
+def _run(seeds: int) -> dict:
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", SCRIPT, str(seeds)], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_sharded_equals_unsharded_with_padding():
+    result = _run(seeds=2)  # 6 members over 4 devices: padded to 8, padding dropped
+    assert result["members"] == 6 and result["padded"] == 8
+    assert result["devices_used"] == 4
+    # Members are independent: the same arithmetic per member, up to float reassociation.
+    assert result["param_diff"] < 1e-5
+    assert result["eval_diff"] < 1e-3
+    assert result["whole_diff"] < 1e-3
