@@ -5,6 +5,10 @@ Cartesian product (theta x sigma x ...); ``mode="zip"`` pairs the i-th values of
 list. Each combination is trained with ``seeds`` seeds, so the population has
 ``combinations * seeds`` members, ordered combination-major: member ``k`` is
 combination ``k // seeds`` with seed ``base_seed + k % seeds``.
+
+``tied`` makes one sweepable field follow another in every combination, e.g.
+``{"ou_min_sigma": "ou_max_sigma"}`` sweeps a constant OU sigma (the report's Table I
+has max sigma = min sigma) without gridding the two against each other.
 """
 
 from __future__ import annotations
@@ -75,13 +79,26 @@ def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "g
 
 
 def make_population(
-    config: Config, sweep: Mapping[str, Sequence] | None = None, seeds: int = 1, base_seed: int = 0, mode: str = "grid"
+    config: Config,
+    sweep: Mapping[str, Sequence] | None = None,
+    seeds: int = 1,
+    base_seed: int = 0,
+    mode: str = "grid",
+    tied: Mapping[str, str] | None = None,
 ) -> Population:
     """The population of ``sweep`` combinations times ``seeds`` seeds (see module docstring)."""
     sweep = dict(sweep or {})
+    tied = dict(tied or {})
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
     validate_sweep(config, sweep, mode)
+    for follower, leader in tied.items():
+        for name in (follower, leader):
+            check_field_name(name)
+            if name not in SWEEPABLE_FIELDS:
+                raise ConfigError(f"cannot tie {name!r}: it is a static field")
+        if follower in sweep:
+            raise ConfigError(f"{follower!r} is tied to {leader!r}, so it cannot be swept itself")
     names = tuple(sweep)
     if not names:
         combos = [{}]
@@ -90,6 +107,10 @@ def make_population(
     else:
         combos = [dict(zip(names, map(float, vals))) for vals in zip(*(sweep[n] for n in names))]
 
+    for combo in combos:
+        for follower, leader in tied.items():
+            combo[follower] = combo.get(leader, float(getattr(config, leader)))
+            config.replace(**{follower: combo[follower]})  # the tied value must be valid too
     base = config.hparams()
     combination = np.repeat(np.arange(len(combos)), seeds)
     member_seeds = base_seed + np.tile(np.arange(seeds), len(combos))

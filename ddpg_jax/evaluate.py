@@ -1,0 +1,158 @@
+"""Evaluate trained actors on the real Gymnasium references (CPU), next to the in-JAX eval.
+
+The numbers this project publishes come from here: every member's deterministic actor
+runs ``--episodes`` episodes in Gymnasium's own ``MountainCarContinuous-v0`` or
+``Swimmer-v5`` (CPU MuJoCo), seeded, and the mean return per combination is reported
+with a 95% bootstrap CI over seeds beside the in-JAX evaluation of the same run.
+
+    python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0]
+
+Writes ``RUN_DIR/gymnasium_eval.csv`` (one row per member and episode) and
+``RUN_DIR/gymnasium_summary.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import numpy as np
+import pandas as pd
+
+# Our environment names and the Gymnasium ids that define them.
+GYMNASIUM_IDS = {
+    "MountainCarContinuous-v0": "MountainCarContinuous-v0",
+    "Swimmer-v5": "Swimmer-v5",
+    "Pendulum-v1": "Pendulum-v1",
+}
+
+
+def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Run every member's actor in Gymnasium: returns, lengths, terminated, each [members, episodes].
+
+    ``actor_params`` has a leading member axis. All members' environments step in
+    lockstep so the actors run as one vmapped call per step.
+    """
+    import gymnasium as gym
+
+    from ddpg_jax.train import make_train
+
+    if config.env not in GYMNASIUM_IDS:
+        raise ValueError(f"no Gymnasium reference for {config.env!r}; known: {', '.join(GYMNASIUM_IDS)}")
+    trainer = make_train(config)
+    # [members] params x [members, episodes, obs] -> [members, episodes, action]
+    act = jax.jit(jax.vmap(jax.vmap(trainer.act, in_axes=(None, 0))))
+    members = jax.tree.leaves(actor_params)[0].shape[0]
+    kwargs = {"max_episode_steps": config.max_episode_steps} if config.max_episode_steps else {}
+    n = members * episodes
+    env_list = [gym.make(GYMNASIUM_IDS[config.env], **kwargs) for _ in range(n)]
+    obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(env_list)]).astype(np.float32)
+    returns = np.zeros(n)
+    lengths = np.zeros(n, np.int64)
+    terminated = np.zeros(n, bool)
+    alive = np.ones(n, bool)
+    while alive.any():
+        actions = np.asarray(act(actor_params, obs.reshape(members, episodes, -1))).reshape(n, -1)
+        for i in np.flatnonzero(alive):
+            o, r, te, tr, _ = env_list[i].step(actions[i])
+            obs[i] = o
+            returns[i] += r
+            lengths[i] += 1
+            if te or tr:
+                alive[i] = False
+                terminated[i] = te
+    for e in env_list:
+        e.close()
+    shape = (members, episodes)
+    return {"return": returns.reshape(shape), "length": lengths.reshape(shape), "terminated": terminated.reshape(shape)}
+
+
+def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0) -> pd.DataFrame:
+    """Gymnasium returns of a finished run's members, one row per member and episode."""
+    from ddpg_jax.checkpoint import load_params
+    from ddpg_jax.run import read_run_dir
+
+    spec, _ = read_run_dir(run_dir)
+    population = spec.population()
+    actor = load_params(run_dir)["actor"]
+    ids = np.arange(population.size) if members is None else np.asarray(members)
+    bad = ids[(ids < 0) | (ids >= population.size)]
+    if bad.size:
+        raise ValueError(f"member {int(bad[0])} does not exist (the run has members 0..{population.size - 1})")
+    actor = jax.tree.map(lambda x: np.asarray(x)[ids], actor)
+    result = gymnasium_returns(spec.config, actor, episodes, seed)
+    table = pd.DataFrame(population.member_table()).set_index("member").loc[ids].reset_index()
+    rows = []
+    for i, member in enumerate(ids):
+        for e in range(episodes):
+            rows.append({**table.iloc[i].to_dict(), "episode": e, "return": result["return"][i, e],
+                         "length": int(result["length"][i, e]), "terminated": bool(result["terminated"][i, e])})
+    return pd.DataFrame(rows)
+
+
+def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None) -> pd.DataFrame:
+    """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX final eval."""
+    from ddpg_jax import outputs
+
+    per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
+    eval_path = Path(run_dir) / "eval.csv"
+    jax_final = None
+    if eval_path.is_file():
+        ev = pd.read_csv(eval_path)
+        last = ev[ev["step"] == ev["step"].max()]
+        jax_final = last.groupby("member")["return"].mean()
+    rows = []
+    for combo, group in per_member.groupby("combination"):
+        mean, lo, hi = outputs.bootstrap_mean_ci(group["return"].to_numpy())
+        row = {"combination": combo, "seeds": len(group), "gymnasium mean": mean, "ci low": lo, "ci high": hi,
+               "gymnasium median": float(np.median(group["return"]))}
+        if threshold is not None:
+            row["solved"] = float(np.mean(group["return"] >= threshold))
+        if jax_final is not None:
+            row["in-JAX final eval"] = float(jax_final.loc[group["member"]].mean())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ddpg_jax.evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir")
+    parser.add_argument("--episodes", type=int, default=10, help="Gymnasium episodes per member (default 10)")
+    parser.add_argument("--member", type=int, action="append", help="evaluate only this member (repeatable)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
+    args = parser.parse_args(argv)
+    from ddpg_jax.run import UsageError, read_run_dir
+
+    try:
+        if args.episodes < 1:
+            raise ValueError("--episodes must be >= 1")
+        spec, _ = read_run_dir(args.run_dir)
+        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed)
+    except (UsageError, ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    df.to_csv(Path(args.run_dir) / "gymnasium_eval.csv", index=False)
+    summary = summarise(df, args.run_dir, spec.threshold)
+    text = f"# Gymnasium {GYMNASIUM_IDS[spec.config.env]} evaluation of {args.run_dir}\n\n"
+    text += f"{args.episodes} episodes per member, deterministic actor, resets seeded from {args.seed}.\n\n"
+    text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
+    (Path(args.run_dir) / "gymnasium_summary.md").write_text(text + "\n")
+    print(text)
+    return 0
+
+
+def _has_tabulate() -> bool:
+    try:
+        import tabulate  # noqa: F401
+
+        return True
+    except ImportError:
+        return False
+
+
+if __name__ == "__main__":
+    sys.exit(main())

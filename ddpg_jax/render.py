@@ -1,0 +1,165 @@
+"""Videos of a trained policy: a drawn car and hill for MountainCar, MuJoCo's renderer for the Swimmer.
+
+    python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S]
+
+The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested). The
+Swimmer is drawn by ``mujoco.Renderer`` through whichever OpenGL backend works:
+``MUJOCO_GL`` if set, else EGL (GPU machines), else OSMesa (CPU machines, ``apt-get
+install libosmesa6``). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def rollout(trainer, actor_params, steps: int, seed: int = 0):
+    """One deterministic episode (at most ``steps`` steps): the env states and the return."""
+    env, params = trainer.env, trainer.env_params
+    obs, state = env.reset(jax.random.PRNGKey(seed), params)
+    step = jax.jit(lambda s, a: env.step_env(jax.random.PRNGKey(0), s, a, params))
+    act = jax.jit(trainer.act)
+    states, total = [state], 0.0
+    for _ in range(min(steps, int(params.max_steps_in_episode))):
+        obs, state, reward, terminated, _ = step(state, act(actor_params, obs))
+        states.append(state)
+        total += float(reward)
+        if bool(terminated):
+            break
+    return states, total
+
+
+def mountain_car_frames(states, width: int = 480, height: int = 320) -> list[np.ndarray]:
+    """Draw the hill y = 0.45 sin(3x) + 0.55, the flag and the car, one RGB frame per state."""
+    from PIL import Image, ImageDraw
+
+    xs = np.linspace(-1.2, 0.6, 200)
+    scale = width / 1.8
+
+    def to_px(x, y):
+        return (x + 1.2) * scale, height - 20 - y * scale * 0.9
+
+    hill = [to_px(x, 0.45 * np.sin(3 * x) + 0.55) for x in xs]
+    frames = []
+    for s in states:
+        img = Image.new("RGB", (width, height), (255, 255, 255))
+        draw = ImageDraw.Draw(img)
+        draw.line(hill, fill=(40, 40, 40), width=3)
+        fx, fy = to_px(0.45, 0.45 * np.sin(3 * 0.45) + 0.55)
+        draw.line([(fx, fy), (fx, fy - 40)], fill=(0, 0, 0), width=2)
+        draw.polygon([(fx, fy - 40), (fx + 25, fy - 33), (fx, fy - 26)], fill=(230, 180, 0))
+        x = float(s.position)
+        cx, cy = to_px(x, 0.45 * np.sin(3 * x) + 0.55)
+        # The car sits on the slope: rotate its body by the hill's angle in pixel space.
+        angle = np.arctan(0.45 * 3 * np.cos(3 * x) * 0.9)
+        c, sn = np.cos(angle), np.sin(angle)
+        body = [(-20, 0), (20, 0), (20, 16), (-20, 16)]  # (along the slope, up from it)
+        draw.polygon([(cx + u * c - v * sn, cy - (u * sn + v * c)) for u, v in body], fill=(60, 90, 200))
+        draw.text((8, 8), f"x={x:+.3f}  v={float(s.velocity):+.4f}  t={int(s.time)}", fill=(0, 0, 0))
+        frames.append(np.asarray(img))
+    return frames
+
+
+def default_gl_backend() -> str:
+    """MUJOCO_GL if set, else EGL where an NVIDIA device exists, else OSMesa (software)."""
+    if "MUJOCO_GL" in os.environ:
+        return os.environ["MUJOCO_GL"]
+    return "egl" if Path("/dev/nvidia0").exists() else "osmesa"
+
+
+def swimmer_frames(env, states, width: int = 480, height: int = 320) -> list[np.ndarray]:
+    """MuJoCo's own rendering of the Swimmer from the tracking camera, one frame per state.
+
+    MuJoCo picks its OpenGL backend when it is first imported: set ``MUJOCO_GL`` (or let
+    ``python -m ddpg_jax.render`` set it) before anything imports mujoco.
+    """
+    import mujoco
+
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    frames = []
+    with mujoco.Renderer(model, height, width) as renderer:
+        for s in states:
+            data.qpos[:] = np.asarray(s.data.qpos, np.float64)
+            data.qvel[:] = np.asarray(s.data.qvel, np.float64)
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, camera="track")
+            frames.append(renderer.render().copy())
+    return frames
+
+
+def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 30) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    elif path.suffix.lower() == ".mp4":
+        import imageio.v2 as imageio  # imageio[ffmpeg]
+
+        imageio.mimwrite(path, list(frames), fps=fps)
+    else:
+        raise ValueError(f"unsupported video format {path.suffix!r}: use .gif or .mp4")
+    return path
+
+
+def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int = 0, every: int = 2):
+    """Render member ``member`` of a finished run to ``out`` (default RUN_DIR/member_K.gif)."""
+    from ddpg_jax.checkpoint import load_params
+    from ddpg_jax.run import read_run_dir
+    from ddpg_jax.train import make_train
+
+    spec, _ = read_run_dir(run_dir)
+    size = spec.population().size
+    if not 0 <= member < size:
+        raise ValueError(f"member {member} does not exist (the run has members 0..{size - 1})")
+    trainer = make_train(spec.config)
+    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_params(run_dir)["actor"])
+    states, total = rollout(trainer, actor, steps, seed)
+    states = states[::every]
+    if spec.config.env == "MountainCarContinuous-v0":
+        frames = mountain_car_frames(states)
+    elif spec.config.env == "Swimmer-v5":
+        frames = swimmer_frames(trainer.env, states)
+    else:
+        raise ValueError(f"rendering {spec.config.env!r} is not supported (MountainCarContinuous-v0, Swimmer-v5)")
+    out = Path(out) if out else Path(run_dir) / f"member_{member}.gif"
+    fps = 30 if spec.config.env.startswith("Mountain") else 25
+    return write_video(frames, out, fps=max(1, fps // every) if every > 1 else fps), total
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ddpg_jax.render", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dir")
+    parser.add_argument("--member", type=int, default=0, help="which member to render (default 0)")
+    parser.add_argument("--out", help="output .gif or .mp4 (default RUN_DIR/member_K.gif)")
+    parser.add_argument("--steps", type=int, default=1000, help="at most this many steps")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
+    parser.add_argument("--every", type=int, default=2, help="draw every n-th step (default 2)")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("MUJOCO_GL", default_gl_backend())
+    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    from ddpg_jax.run import UsageError
+
+    try:
+        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every)
+    except (UsageError, ValueError, FileNotFoundError, RuntimeError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {path} (episode return {total:.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

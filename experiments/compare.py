@@ -1,0 +1,82 @@
+"""Learning curves of several run directories on one plot (mean and 95% bootstrap CI over seeds).
+
+For experiments whose arms differ in a static field (noise process, activation) and so
+are separate runs:
+
+    python experiments/compare.py RUN_A RUN_B [--labels A,B] --out figure.png [--title T]
+
+Every combination of every run is one curve; the label is the run's label plus the
+combination's swept values.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from ddpg_jax import outputs  # noqa: E402
+
+
+def curves(run_dir: Path):
+    """(combination label, steps, [seeds, steps] mean eval return) per combination of a run."""
+    record = json.loads((run_dir / "config.json").read_text())
+    per_member = outputs.member_eval_curves(pd.read_csv(run_dir / "eval.csv"))
+    members = pd.DataFrame(record["members"]).set_index("member")
+    swept = [c for c in members.columns if c not in ("combination", "seed")]
+    out = []
+    for c, group in members.groupby("combination"):
+        combo = {name: group[name].iloc[0] for name in swept}
+        block = per_member.loc[per_member.index.intersection(group.index)]
+        out.append((outputs.combination_label(combo) if combo else "", block.columns.to_numpy(), block.to_numpy()))
+    return out, record
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path)
+    parser.add_argument("--labels", help="comma-separated, one per run (default: the run names)")
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--title", default="")
+    args = parser.parse_args(argv)
+    labels = args.labels.split(",") if args.labels else [r.name for r in args.runs]
+    if len(labels) != len(args.runs):
+        print("error: --labels needs one label per run", file=sys.stderr)
+        return 2
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    threshold = None
+    for run, label in zip(args.runs, labels):
+        if not (run / "eval.csv").is_file():
+            print(f"error: {run} has no eval.csv (is it a finished run?)", file=sys.stderr)
+            return 2
+        run_curves, record = curves(run)
+        threshold = record.get("solve_threshold", threshold)
+        for suffix, steps, rows in run_curves:
+            mean, lo, hi = outputs.bootstrap_mean_ci(rows)
+            name = f"{label} {suffix}".strip() + f" (n={rows.shape[0]})"
+            (line,) = ax.plot(steps, mean, label=name)
+            ax.fill_between(steps, lo, hi, color=line.get_color(), alpha=0.2)
+    if threshold is not None:
+        ax.axhline(threshold, color="grey", ls="--", lw=1, label=f"solved ({threshold:g})")
+    ax.set_xlabel("environment steps per agent")
+    ax.set_ylabel("deterministic eval return")
+    ax.set_title(args.title or " vs ".join(labels))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(args.out, dpi=120)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

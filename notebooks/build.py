@@ -1,0 +1,259 @@
+"""Write the notebooks from the cell sources below, so they are reviewed as code.
+
+    python notebooks/build.py            # writes notebooks/*.ipynb without outputs
+    python notebooks/build.py --execute  # also runs them (SIZE from DDPG_JAX_NOTEBOOK_SIZE)
+
+Each notebook has one size knob, ``SIZE``: ``"tiny"`` (CI, a CPU, a few minutes for all
+three) or ``"full"`` (a real GPU run). The environment variable DDPG_JAX_NOTEBOOK_SIZE
+overrides it, which is how the test suite runs them tiny.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import nbformat
+from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
+
+HERE = Path(__file__).parent
+
+INSTALL = '''\
+# Install: on Colab (or anywhere ddpg_jax is missing) pip installs the package from its
+# repository and keeps the runtime's GPU jax. Set REPOSITORY to where you cloned it from.
+import importlib.util, os, subprocess, sys
+REPOSITORY = os.environ.get("DDPG_JAX_REPOSITORY", "git+https://github.com/ddpg-jax/ddpg-jax")
+if importlib.util.find_spec("ddpg_jax") is None:
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", REPOSITORY], check=True)
+
+import jax
+backend = jax.default_backend()
+print(f"jax {jax.__version__} on {backend}: {[d.device_kind for d in jax.devices()]}")
+if backend == "cpu":
+    print("No GPU found: SIZE='full' will be slow. On Colab: Runtime > Change runtime type > GPU.")'''
+
+SIZE_CELL = '''\
+SIZE = "full"  # "tiny" for a quick CPU check, "full" for a real GPU run
+SIZE = os.environ.get("DDPG_JAX_NOTEBOOK_SIZE", SIZE)
+assert SIZE in ("tiny", "full"), SIZE'''
+
+
+def quickstart():
+    return [
+        new_markdown_cell(
+            "# ddpg-jax quickstart: a MountainCar population in one compile\n\n"
+            "A population of DDPG agents with the report's Table I settings (OU mu 0.1, theta 0.25, "
+            "sigma 0.3; gamma 0.99; tau 0.01; batch 128; replay 50000; Adam 1e-4 / 1e-3) trains on "
+            "`MountainCarContinuous-v0` at once, in one compiled program; then the learning curves "
+            "with 95% confidence intervals over seeds, and an episode of a trained car."
+        ),
+        new_code_cell(INSTALL),
+        new_code_cell(SIZE_CELL),
+        new_code_cell(
+            '''\
+from ddpg_jax import Config, make_population
+from ddpg_jax.driver import run_population
+from ddpg_jax import outputs
+
+if SIZE == "full":
+    config, seeds = Config(total_steps=50_000, eval_every=5_000), 32            # Table I networks, 256x256
+else:
+    config, seeds = Config(total_steps=3_000, eval_every=1_500, hidden_sizes=(32, 32), eval_episodes=1,
+                           max_episode_steps=300, learning_starts=128), 2
+population = make_population(config, seeds=seeds)
+print(f"{population.size} members, {config.total_steps} steps each")
+
+def progress(step, metrics):
+    print(f"agent-steps {step:>10,}  eval return {metrics['eval/episode_return']:8.2f}  "
+          f"{metrics['time/agent_steps_per_second']:10,.0f} agent-steps/s")
+
+result = run_population(config, population, progress_fn=progress)'''
+        ),
+        new_code_cell(
+            '''\
+import tempfile
+from IPython.display import Image, Markdown, display
+
+run_dir = tempfile.mkdtemp(prefix="quickstart-")
+summary, markdown = outputs.write_results(run_dir, result, population, "MountainCar, Table I", config.total_steps,
+                                          outputs.solve_threshold(config.env))
+display(Markdown(markdown))
+display(Image(f"{run_dir}/learning_curves.png"))'''
+        ),
+        new_markdown_cell("## A trained car\n\nThe member with the best final evaluation drives one deterministic episode."),
+        new_code_cell(
+            '''\
+import matplotlib.pyplot as plt
+import numpy as np
+from ddpg_jax import make_train
+from ddpg_jax.render import mountain_car_frames, rollout
+
+final = outputs.member_eval_curves(outputs.eval_table(result.evaluations, population)).iloc[:, -1]
+best = int(final.idxmax())
+actor = jax.tree.map(lambda x: x[best], result.params["actor"])
+states, total = rollout(make_train(config), actor, steps=999)
+frames = mountain_car_frames(states[:: max(1, len(states) // 8)][:8])
+fig, axes = plt.subplots(1, len(frames), figsize=(2.2 * len(frames), 2))
+for ax, frame in zip(np.atleast_1d(axes), frames):
+    ax.imshow(frame); ax.axis("off")
+fig.suptitle(f"member {best}: return {total:.1f} in {len(states) - 1} steps")
+plt.show()'''
+        ),
+    ]
+
+
+def sweep_theta_sigma():
+    return [
+        new_markdown_cell(
+            "# Which OU theta and sigma? The report's Fig. 8 question, over a grid and many seeds\n\n"
+            "The report tuned OU theta by hand (0.10 against 0.25) and kept mu 0.1, theta 0.25, sigma 0.3. "
+            "Here a theta x sigma x seeds grid trains in one compile; the heatmaps show the final return "
+            "and the fraction of seeds that solve MountainCar (deterministic return >= 90). Then OU "
+            "against Gaussian, epsilon-random and pink noise."
+        ),
+        new_code_cell(INSTALL),
+        new_code_cell(SIZE_CELL),
+        new_code_cell(
+            '''\
+import tempfile
+from IPython.display import Image, Markdown, display
+from ddpg_jax import Config, make_population, outputs
+from ddpg_jax.driver import run_population
+
+if SIZE == "full":
+    config, seeds = Config(total_steps=50_000, eval_every=5_000), 16
+    sweep = {"ou_theta": [0.05, 0.10, 0.15, 0.25, 0.5], "ou_max_sigma": [0.1, 0.3, 0.6, 0.9]}
+else:
+    config, seeds = Config(total_steps=1_500, eval_every=1_500, hidden_sizes=(16, 16), eval_episodes=1,
+                           max_episode_steps=200, batch_size=32, buffer_size=2_000, learning_starts=64), 2
+    sweep = {"ou_theta": [0.1, 0.25], "ou_max_sigma": [0.3, 0.9]}
+# A constant sigma, as in the report's Table I: min sigma is tied to max sigma.
+grid = make_population(config, sweep, seeds=seeds, tied={"ou_min_sigma": "ou_max_sigma"})
+print(f"{len(grid.combinations)} combinations x {seeds} seeds = {grid.size} agents in one compile")
+result = run_population(config, grid)
+run_dir = tempfile.mkdtemp(prefix="theta-sigma-")
+summary, markdown = outputs.write_results(run_dir, result, grid, "OU theta x sigma", config.total_steps, 90.0)
+display(Markdown(markdown))
+display(Image(f"{run_dir}/heatmap.png"))'''
+        ),
+        new_code_cell(
+            '''\
+report = summary[(summary["ou_theta"] == 0.25) & (summary["ou_max_sigma"] == 0.3)]
+best = summary.sort_values("final_return_mean", ascending=False).iloc[0]
+print("the report's choice (theta 0.25, sigma 0.3):")
+print(report[["final_return_mean", "final_return_ci_low", "final_return_ci_high", "solved_fraction"]].to_string(index=False))
+print(f"the best cell: theta {best['ou_theta']}, sigma {best['ou_max_sigma']}: "
+      f"{best['final_return_mean']:.1f} [{best['final_return_ci_low']:.1f}, {best['final_return_ci_high']:.1f}], "
+      f"solved {best['solved_fraction']:.0%}")'''
+        ),
+        new_markdown_cell("## OU against Gaussian, epsilon-random and pink noise\n\nThe noise process is static (it picks code), so each is its own compile; the seeds are the same."),
+        new_code_cell(
+            '''\
+import pandas as pd
+rows = []
+for noise in ["ou", "gaussian", "epsilon", "coloured"]:
+    cfg = config.replace(noise=noise, gaussian_sigma=0.3, colour_beta=1.0, epsilon=0.3)
+    pop = make_population(cfg, seeds=seeds)
+    res = run_population(cfg, pop)
+    s = outputs.summarise(outputs.eval_table(res.evaluations, pop), outputs.loss_table(res.losses, pop), pop, 90.0)
+    rows.append({"noise": "pink (beta=1)" if noise == "coloured" else noise, **s.iloc[0][
+        ["final_return_mean", "final_return_ci_low", "final_return_ci_high", "solved_fraction"]].to_dict()})
+display(pd.DataFrame(rows))'''
+        ),
+    ]
+
+
+def swimmer():
+    return [
+        new_markdown_cell(
+            "# The MJX Swimmer: training, Gymnasium evaluation, and the gait\n\n"
+            "Gymnasium's `Swimmer-v5` on MuJoCo MJX (same XML, RK4, fluid forces, frame skip 4). "
+            "A population trains on the GPU; its actors are then evaluated in Gymnasium's own "
+            "CPU `Swimmer-v5`, and one swims for the camera."
+        ),
+        new_code_cell(INSTALL),
+        new_code_cell(SIZE_CELL),
+        new_code_cell(
+            '''\
+import os
+os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
+import tempfile
+from IPython.display import Image, Markdown, display
+from ddpg_jax import Config, make_population, outputs
+from ddpg_jax.driver import run_population
+
+if SIZE == "full":
+    config, seeds = Config(env="Swimmer-v5", total_steps=200_000, eval_every=20_000, ou_theta=0.15,
+                           ou_max_sigma=0.3, ou_min_sigma=0.3, ou_mu=0.0, gamma=0.9999), 8
+else:
+    config, seeds = Config(env="Swimmer-v5", total_steps=400, eval_every=200, hidden_sizes=(16, 16),
+                           eval_episodes=1, max_episode_steps=100, batch_size=32, buffer_size=1_000,
+                           learning_starts=64), 2
+population = make_population(config, seeds=seeds)
+result = run_population(config, population)
+run_dir = tempfile.mkdtemp(prefix="swimmer-")
+summary, markdown = outputs.write_results(run_dir, result, population, "Swimmer-v5", config.total_steps, None)
+display(Markdown(markdown))
+display(Image(f"{run_dir}/learning_curves.png"))'''
+        ),
+        new_code_cell(
+            '''\
+import numpy as np
+from ddpg_jax.evaluate import gymnasium_returns
+gym = gymnasium_returns(config, result.params["actor"], episodes=2 if SIZE == "tiny" else 10)
+print("Gymnasium Swimmer-v5 mean return per member:", np.round(gym["return"].mean(axis=1), 1))'''
+        ),
+        new_code_cell(
+            '''\
+import matplotlib.pyplot as plt
+from ddpg_jax import make_train
+from ddpg_jax.render import rollout, swimmer_frames
+best = int(np.argmax(gym["return"].mean(axis=1)))
+trainer = make_train(config)
+states, total = rollout(trainer, jax.tree.map(lambda x: x[best], result.params["actor"]), steps=1000)
+try:
+    frames = swimmer_frames(trainer.env, states[:: max(1, len(states) // 6)][:6])
+    fig, axes = plt.subplots(1, len(frames), figsize=(2.5 * len(frames), 2))
+    for ax, frame in zip(np.atleast_1d(axes), frames):
+        ax.imshow(frame); ax.axis("off")
+except Exception as e:  # no OpenGL here: draw the body's x-y path instead
+    print(f"MuJoCo rendering unavailable ({type(e).__name__}: {e}); plotting the path instead")
+    xy = np.array([np.asarray(s.data.qpos[:2]) for s in states])
+    fig, ax = plt.subplots(figsize=(6, 2)); ax.plot(xy[:, 0], xy[:, 1]); ax.set_xlabel("x"); ax.set_ylabel("y")
+fig.suptitle(f"member {best}: in-JAX return {total:.1f}")
+plt.show()'''
+        ),
+    ]
+
+
+NOTEBOOKS = {"01_quickstart.ipynb": quickstart, "02_sweep_theta_sigma.ipynb": sweep_theta_sigma, "03_swimmer.ipynb": swimmer}
+
+
+def build(name: str):
+    nb = new_notebook(cells=NOTEBOOKS[name]())
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nb.metadata["accelerator"] = "GPU"
+    return nb
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--execute", action="store_true")
+    parser.add_argument("--only", help="one notebook name")
+    args = parser.parse_args(argv)
+    for name in NOTEBOOKS:
+        if args.only and args.only != name:
+            continue
+        nb = build(name)
+        if args.execute:
+            from nbclient import NotebookClient
+
+            NotebookClient(nb, timeout=3600, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}).execute()
+        nbformat.write(nb, HERE / name)
+        print(f"wrote {HERE / name}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
