@@ -78,9 +78,9 @@ def _fsync_directory(directory: Path) -> None:
         os.close(fd)
 
 
-def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
-    """Delete temporary files that an interrupted :func:`write_atomic` left in ``directory``."""
-    stale = [p for p in Path(directory).glob(f".*{_TMP_SUFFIX}") if p.is_file()]
+def remove_stale_temporaries(directory: str | os.PathLike, name: str = CHECKPOINT_FILE) -> list[Path]:
+    """Delete the temporaries that interrupted :func:`write_atomic` calls for ``directory/name`` left."""
+    stale = [p for p in Path(directory).glob(f".{name}.*{_TMP_SUFFIX}") if p.is_file()]
     for p in stale:
         p.unlink(missing_ok=True)
     return stale

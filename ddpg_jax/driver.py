@@ -13,7 +13,8 @@ environment steps, and between two calls (never inside one) it
 A population larger than ``config.members_per_chunk`` runs in *slices* of that many
 members, one after the other. The last slice is padded (its last member repeated) to
 the same size, so that every slice reuses one compile; padding is dropped from the
-results. Members never interact, so a member's results do not depend on its slice.
+results. Members never interact: a member's results depend on its seed and
+hyperparameters, not on its neighbours (given one slice size, i.e. one compiled program).
 
 Resuming is bit-exact on the same device: the restored state is the saved state, and
 the compiled chunk is the same function of it.
@@ -78,7 +79,9 @@ class Records:
     def table(self, table: str) -> dict[str, np.ndarray]:
         """One table's columns, concatenated (empty arrays of the right dtype if no rows)."""
         schema, blocks = TABLES[table], self._blocks[table]
-        return {c: np.concatenate([b[c] for b in blocks]) if blocks else np.zeros(0, dtype) for c, dtype in schema.items()}
+        columns = {c: np.concatenate([b[c] for b in blocks]) if blocks else np.zeros(0, dtype) for c, dtype in schema.items()}
+        self._blocks[table] = [columns]  # keep it concatenated: checkpoints ask again after every chunk
+        return columns
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         return {f"records/{t}/{c}": v for t in TABLES for c, v in self.table(t).items()}
@@ -223,6 +226,13 @@ def _load(directory, fingerprint: dict, state_template, params_template) -> _Pos
     return position
 
 
+def _agent_steps_done(slices, position: _Position, config: Config) -> int:
+    """Agent-steps (environment steps summed over real members) before ``position``."""
+    finished = sum(n_real for _, n_real in slices[: position.slice]) * config.total_steps
+    in_progress = slices[position.slice][1] * position.chunks_done * config.eval_every if position.slice < len(slices) else 0
+    return finished + in_progress
+
+
 def _concat_params(blocks: list[dict]) -> dict:
     return jax.tree.map(lambda *xs: np.concatenate(xs), *blocks) if len(blocks) > 1 else blocks[0]
 
@@ -264,8 +274,8 @@ def run_population(
       checkpoint_dir: where ``checkpoint.npz`` lives. If it already holds a checkpoint
         of this same run (config, seeds, hyperparameters), training continues from it;
         one of another run raises :class:`~ddpg_jax.checkpoint.CheckpointError`.
-      checkpoint_every: write a checkpoint every this many chunks, and always after a
-        slice's last chunk.
+      checkpoint_every: write a checkpoint every this many chunks (counted over the
+        whole run), and always after a slice's last chunk.
       trainer: a prebuilt ``make_train(config)``, to share its compile between calls.
 
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
@@ -288,15 +298,12 @@ def run_population(
 
     timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
     started = time.perf_counter()
-    agent_steps_total = population.size * config.total_steps
-    agent_steps = sum(n for _, n in slices[: position.slice]) * config.total_steps + (
-        slices[position.slice][1] * position.chunks_done * config.eval_every if position.slice < len(slices) else 0
-    )
-
-    agent_steps_start = agent_steps
+    steps = {"agent_steps_start": _agent_steps_done(slices, position, config), "agent_steps_total": population.size * config.total_steps}
+    agent_steps = steps["agent_steps_start"]
 
     while position.slice < len(slices):
-        members, n_real = slices[position.slice]
+        slice_index = position.slice
+        members, n_real = slices[slice_index]
         sub = population.select(members)
         state = position.state if position.state is not None else trainer.init(member_keys(sub.seeds), sub.hparams)
         for chunk_index in range(position.chunks_done, config.num_chunks):
@@ -305,46 +312,37 @@ def run_population(
             rows = chunk_records(metrics, members, n_real, chunk_index, config)  # waits for the device
             seconds = time.perf_counter() - t0
             timings["chunks"] += seconds
-            if math.isnan(timings["first_chunk"]):
-                timings["first_chunk"] = seconds
+            timings["first_chunk"] = seconds if math.isnan(timings["first_chunk"]) else timings["first_chunk"]
             for table, columns in rows.items():
                 position.records.add(table, columns)
             agent_steps += n_real * config.eval_every
-            slice_index = position.slice
+
             done = chunk_index + 1
-            if done == config.num_chunks:  # close the slice first, so that its checkpoint says so
+            if done == config.num_chunks:  # close the slice before its checkpoint, so that the checkpoint says so
                 position.done_params.append(jax.tree.map(lambda x: x[:n_real], final_params(state)))
-                position.slice, position.chunks_done, position.state = position.slice + 1, 0, None
+                position.slice, position.chunks_done, position.state = slice_index + 1, 0, None
             else:
                 position.chunks_done, position.state = done, state
 
-            if checkpoint_dir is not None and (position.chunks_done == 0 or done % checkpoint_every == 0):
+            if checkpoint_dir is not None and (position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0):
                 t1 = time.perf_counter()
                 _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks)
                 timings["checkpoint"] += time.perf_counter() - t1
             if progress_fn is not None:
                 t1 = time.perf_counter()
-                progress_fn(
-                    agent_steps,
-                    {
-                        "env_steps": done * config.eval_every,
-                        "env_steps_total": config.total_steps,
-                        "agent_steps": agent_steps,
-                        "agent_steps_start": agent_steps_start,
-                        "agent_steps_total": agent_steps_total,
-                        "slice": slice_index,
-                        "num_slices": len(slices),
-                        "members": n_real,
-                        **chunk_summary(rows),
-                        "time/chunk_seconds": seconds,
-                        "time/env_steps_per_second": config.eval_every / seconds,
-                        "time/agent_steps_per_second": n_real * config.eval_every / seconds,
-                    },
-                )
+                progress_fn(agent_steps, {
+                    "env_steps": done * config.eval_every, "env_steps_total": config.total_steps,
+                    "agent_steps": agent_steps, **steps,
+                    "slice": slice_index, "num_slices": len(slices), "members": n_real,
+                    **chunk_summary(rows),
+                    "time/chunk_seconds": seconds,
+                    "time/env_steps_per_second": config.eval_every / seconds,
+                    "time/agent_steps_per_second": n_real * config.eval_every / seconds,
+                })  # fmt: skip
                 timings["progress"] += time.perf_counter() - t1
 
     timings["total"] = time.perf_counter() - started
-    timings["agent_steps_trained"] = agent_steps - agent_steps_start
+    timings["agent_steps_trained"] = agent_steps - steps["agent_steps_start"]
     records = position.records
     return RunResult(
         episodes=records.table("episodes"),

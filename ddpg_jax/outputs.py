@@ -221,19 +221,47 @@ def combination_label(combo: Mapping[str, float]) -> str:
     return ", ".join(f"{k}={v:g}" for k, v in combo.items()) or "all seeds"
 
 
-def _colours(n: int):
-    import matplotlib.pyplot as plt
+def _figure(panels: int, width: float, height: float):
+    """A figure that draws with Agg whatever pyplot's backend is: no global state is touched."""
+    from matplotlib.figure import Figure
 
-    cmap = plt.get_cmap("tab10" if n <= 10 else "viridis")
+    fig = Figure(figsize=(width * panels, height), layout="constrained")
+    return fig, fig.subplots(1, panels, squeeze=False)[0]
+
+
+def _colours(n: int):
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "viridis"]
     return [cmap(i if n <= 10 else i / max(n - 1, 1)) for i in range(n)]
 
 
-def _binned_training_returns(episodes_df: pd.DataFrame, total_steps: int, bins: int) -> tuple[np.ndarray, pd.DataFrame]:
-    """Mean training return per member (rows) and step bin (columns), and the bin centres."""
-    edges = np.linspace(0, total_steps, bins + 1)
-    which = np.clip(np.searchsorted(edges, episodes_df["step"].to_numpy(), side="left") - 1, 0, bins - 1)
-    binned = episodes_df.assign(bin=which).groupby(["member", "bin"])["return"].mean().unstack("bin")
-    return (edges[:-1] + edges[1:]) / 2, binned.reindex(columns=range(bins))
+def smoothed_training_returns(episodes_df: pd.DataFrame, member_ids, total_steps: int, points: int = 100, window: float = 0.05):
+    """Each member's training return as a moving average over a window of steps.
+
+    At each of ``points`` grid steps ``x``, a member's value is the mean return of its
+    episodes that ended in ``(x - window * total_steps, x]``, or of its last episode
+    before ``x`` if none did (NaN before its first). Every member then contributes to
+    every point, so the mean over seeds does not jump as members drop in and out of
+    sparse bins. Returns ``(grid steps, [members, points] array)``.
+    """
+    grid = np.linspace(total_steps / points, total_steps, points)
+    width = window * total_steps
+    by_member = dict(list(episodes_df.sort_values("step", kind="stable").groupby("member")))
+    out = np.full((len(member_ids), points), np.nan)
+    for row, member in enumerate(member_ids):
+        if member not in by_member:
+            continue
+        steps = by_member[member]["step"].to_numpy(np.float64)
+        returns = by_member[member]["return"].to_numpy(np.float64)
+        cumulative = np.concatenate([[0.0], np.cumsum(returns)])
+        hi = np.searchsorted(steps, grid, side="right")  # episodes ended by x
+        lo = np.searchsorted(steps, grid - width, side="right")  # ... and before the window
+        with np.errstate(invalid="ignore", divide="ignore"):
+            windowed = (cumulative[hi] - cumulative[lo]) / (hi - lo)
+        last = np.where(hi > 0, returns[np.maximum(hi - 1, 0)], np.nan)
+        out[row] = np.where(hi > lo, windowed, last)
+    return grid, out
 
 
 def _band(ax, x, rows: np.ndarray, colour, label):
@@ -251,29 +279,24 @@ def plot_learning_curves(
     title: str,
     total_steps: int,
     threshold: float | None = None,
-    bins: int = 40,
+    window: float = 0.05,
 ) -> Path:
-    """Eval return and binned training-episode return vs environment steps, per combination.
+    """Eval return and smoothed training-episode return vs environment steps, per combination.
 
     Lines are means over seeds and bands their 95% bootstrap CI. Training returns are
-    averaged per member within ``bins`` equal step bins before the seeds are combined,
-    which smooths them without mixing members.
+    smoothed per member (:func:`smoothed_training_returns`) before the seeds are
+    combined, so that the smoothing never mixes members.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     curves = member_eval_curves(eval_df)
-    centres, train = _binned_training_returns(episodes_df, total_steps, bins)
     members = member_frame(population).set_index("member")
-    fig, (ax_eval, ax_train) = plt.subplots(1, 2, figsize=(13, 4.8), constrained_layout=True)
+    fig, (ax_eval, ax_train) = _figure(2, 6.5, 4.8)
     for c, (combo, colour) in enumerate(zip(population.combinations, _colours(len(population.combinations)))):
         ids = members.index[members["combination"] == c]
         label = combination_label(combo)
         _band(ax_eval, curves.columns.to_numpy(), curves.reindex(ids).to_numpy(), colour, label)
-        _band(ax_train, centres, train.reindex(ids).to_numpy(), colour, label)
-    for ax, what in ((ax_eval, "evaluation return (deterministic policy)"), (ax_train, "training episode return (binned)")):
+        _band(ax_train, *smoothed_training_returns(episodes_df, ids, total_steps, window=window), colour, label)
+    titles = ("evaluation return (deterministic policy)", f"training episode return (moving average over {window:.0%} of the steps)")
+    for ax, what in zip((ax_eval, ax_train), titles):
         if threshold is not None:
             ax.axhline(threshold, color="grey", ls="--", lw=1, label=f"solve threshold {threshold:g}")
         ax.set_xlabel("environment steps per member")
@@ -283,23 +306,17 @@ def plot_learning_curves(
     ax_eval.legend(fontsize="small", ncol=1 if len(population.combinations) <= 8 else 2)
     fig.suptitle(f"{title}: mean over seeds, 95% bootstrap CI")
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return Path(path)
 
 
 def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, title: str, threshold: float | None = None) -> Path:
     """For a sweep of two fields: final eval mean (and solve rate) on the grid of their values."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows_field, cols_field = swept
     panels = [("final_eval_return", "final eval return (mean over seeds)", "viridis", None)]
     if threshold is not None:
         panels.append(("solved_fraction", f"fraction of seeds solved (>= {threshold:g})", "Greens", (0.0, 1.0)))
-    fig, axes = plt.subplots(1, len(panels), figsize=(6.2 * len(panels), 5), constrained_layout=True, squeeze=False)
-    for ax, (column, what, cmap, limits) in zip(axes[0], panels):
+    fig, axes = _figure(len(panels), 6.2, 5)
+    for ax, (column, what, cmap, limits) in zip(axes, panels):
         grid = summary.pivot_table(index=rows_field, columns=cols_field, values=column, aggfunc="mean", dropna=False)
         data = grid.to_numpy(np.float64)
         vmin, vmax = limits or (np.nanmin(data), np.nanmax(data))
@@ -308,16 +325,16 @@ def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, 
         for i, j in np.ndindex(data.shape):
             if np.isfinite(data[i, j]):
                 dark = (data[i, j] - vmin) / ((vmax - vmin) or 1.0) < 0.5 if cmap == "viridis" else data[i, j] > 0.5
-                text = f"{data[i, j]:.0%}" if column == "solved_fraction" else f"{data[i, j]:.1f}"
+                text = f"{data[i, j]:.0%}" if column == "solved_fraction" else f"{data[i, j]:.3g}"
                 ax.text(j, i, text, ha="center", va="center", color="white" if dark else "black", fontsize=9)
         ax.set_xticks(range(len(grid.columns)), [f"{v:g}" for v in grid.columns])
         ax.set_yticks(range(len(grid.index)), [f"{v:g}" for v in grid.index])
         ax.set_xlabel(cols_field)
         ax.set_ylabel(rows_field)
         ax.set_title(what)
-    fig.suptitle(title)
+    seeds = sorted(set(summary["seeds"].astype(int)))
+    fig.suptitle(f"{title}: {seeds[0]} seeds per cell" if len(seeds) == 1 else title)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
     return Path(path)
 
 

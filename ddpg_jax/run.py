@@ -274,8 +274,8 @@ class ProgressBar:
         parts += [
             f"{metrics['env_steps']:,}/{metrics['env_steps_total']:,} env steps",
             f"{_si(metrics['time/agent_steps_per_second'])} agent-steps/s",
-            f"eval {metrics['eval/episode_return']:.2f}",
-            f"train {metrics['train/episode_return']:.2f}",
+            f"eval {_fixed(metrics['eval/episode_return'])}",
+            f"train {_fixed(metrics['train/episode_return'])}",
             f"{_clock(elapsed)} elapsed, ETA {_clock(elapsed * (1 - done) / this_run) if this_run else '?'}",
         ]
         self._write(" | ".join(parts))
@@ -300,6 +300,10 @@ def _si(x: float) -> str:
         if abs(x) >= scale:
             return f"{x / scale:.1f}{unit}"
     return f"{x:.0f}"
+
+
+def _fixed(x: float) -> str:
+    return "-" if x != x else f"{x:.2f}"  # NaN: no episode ended in this chunk
 
 
 def _clock(seconds: float) -> str:
@@ -333,6 +337,9 @@ def fields_help() -> str:
 
 
 CONFIG_FILE_HELP = """\
+example:
+  python -m ddpg_jax.run mountaincar.py --set total_steps=50000 --set hidden_sizes=64,64 --seeds 5
+
 a config file is Python that defines:
   config = ddpg_jax.Config(...)       required: the base configuration
   sweep = {"ou_theta": [0.15, 0.25]}   optional: sweepable field -> list of values
@@ -359,12 +366,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("config_file", nargs="?", help="Python config file (see below); omit with --resume")
     parser.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a config field, typed by the field: --set batch_size=64 --set hidden_sizes=64,64 (repeatable)")
-    parser.add_argument("--seeds", type=int, help="seeds per combination (overrides the file's `seeds`)")
-    parser.add_argument("--out", type=Path, help="run directory (default: runs/<name>-<timestamp>)")
+    parser.add_argument("--seeds", type=int, metavar="N", help="seeds per combination (overrides the file's `seeds`)")
+    parser.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>)")
     parser.add_argument("--force", action="store_true", help="replace an existing run directory")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar and no summary on the terminal")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar (the summary is still printed at the end)")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
     return parser
@@ -388,8 +395,14 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     if args.checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.resume is not None:
-        given = [flag for flag, on in (("a config file", args.config_file), ("--set", args.assignments), ("--seeds", args.seeds is not None),
-                                       ("--out", args.out), ("--force", args.force)) if on]
+        conflicting = {
+            "a config file": args.config_file is not None,
+            "--set": bool(args.assignments),
+            "--seeds": args.seeds is not None,
+            "--out": args.out is not None,
+            "--force": args.force,
+        }
+        given = [flag for flag, on in conflicting.items() if on]
         if given:
             raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
         spec, record = read_run_dir(args.resume)
@@ -425,8 +438,12 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     """Create the run directory, train, and write the results."""
     run_dir = plan.run_dir
     if plan.resuming:
+        here = outputs.environment_info()
+        if any(here[k] != plan.record.get("environment", {}).get(k) for k in ("packages", "devices")):
+            print("warning: resuming with other package versions or devices than the run started with; "
+                  "the results may differ from an uninterrupted run's", file=sys.stderr)
         plan.record.setdefault("resumed", []).append(
-            {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv]}
+            {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv], "environment": here}
         )
     elif run_dir.exists():
         shutil.rmtree(run_dir)  # check_out_dir allowed it: --force on a run directory, or an empty one
@@ -458,14 +475,13 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    if not args.quiet:
-        t = result.timings
-        print(markdown)
-        if t["chunks"]:
-            trained = t["agent_steps_trained"]
-            print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
-                  f"first chunk {t['first_chunk']:.1f} s, compilation included)")
-        print(f"results in {run_dir}")
+    t = result.timings
+    print(markdown)
+    if not args.quiet and t["chunks"]:
+        trained = t["agent_steps_trained"]
+        print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
+              f"first chunk {t['first_chunk']:.1f} s, compilation included)")
+    print(f"results in {run_dir}")
     return 0
 
 

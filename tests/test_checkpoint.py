@@ -1,0 +1,201 @@
+"""Atomic checkpoints, and resuming the driver to exactly an uninterrupted run's results."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from ddpg_jax import checkpoint as ckpt
+from ddpg_jax import driver
+from ddpg_jax.config import Config
+from ddpg_jax.population import make_population
+from ddpg_jax.train import make_train
+
+# Compiles are the slow part on CPU: keep them on disk so that every test module (and
+# the CLI, which builds its own trainer) compiles this config once per machine.
+if jax.config.jax_compilation_cache_dir is None:
+    jax.config.update("jax_compilation_cache_dir", str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache"))
+
+# 8 members in slices of 3 (the last padded), 3 chunks each: 9 chunks in all.
+CONFIG = Config(
+    total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
+    max_episode_steps=200, eval_episodes=2, members_per_chunk=3,
+)
+SWEEP = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
+
+
+# --------------------------------------------------------------------------- files
+def test_write_atomic_keeps_the_old_file_when_a_write_fails(tmp_path):
+    target = tmp_path / "f.txt"
+    ckpt.write_atomic(target, lambda f: f.write("old"), mode="w")
+
+    def broken(f):
+        f.write("half of the new")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.write_atomic(target, broken, mode="w")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["f.txt"]  # no temporary left
+
+
+def test_checkpoint_round_trip_ignores_partial_temporaries(tmp_path):
+    arrays = {"state/00000": np.arange(5, dtype=np.uint32), "records/x": np.array([True, False])}
+    ckpt.save_checkpoint(tmp_path, arrays, {"slice": 1})
+    partial = tmp_path / f".{ckpt.CHECKPOINT_FILE}.abc{'.tmp'}"
+    partial.write_bytes(b"PK\x03\x04 truncated zip")
+    loaded, meta = ckpt.load_checkpoint(tmp_path)
+    assert meta["slice"] == 1 and meta["format"] == ckpt.FORMAT_VERSION
+    assert loaded.keys() == arrays.keys()
+    for k in arrays:
+        np.testing.assert_array_equal(loaded[k], arrays[k])
+        assert loaded[k].dtype == arrays[k].dtype
+    assert not partial.exists()  # cleaned up, never read
+
+
+def test_a_corrupted_checkpoint_is_an_error_not_a_restart(tmp_path):
+    (tmp_path / ckpt.CHECKPOINT_FILE).write_bytes(b"not a zip file")
+    with pytest.raises(ckpt.CheckpointError, match="unreadable"):
+        ckpt.load_checkpoint(tmp_path)
+    assert ckpt.load_checkpoint(tmp_path / "missing") is None
+
+
+def test_unflatten_checks_shapes_and_dtypes():
+    template = {"a": jax.ShapeDtypeStruct((2, 3), np.float32), "b": jax.ShapeDtypeStruct((2,), np.uint32)}
+    arrays = ckpt.flatten_tree("t", {"a": np.ones((2, 3), np.float32), "b": np.zeros(2, np.uint32)})
+    restored = ckpt.unflatten_tree("t", arrays, template)
+    assert restored["a"].shape == (2, 3) and restored["b"].dtype == np.uint32
+    with pytest.raises(ckpt.CheckpointError, match=r"\['a'\]"):
+        ckpt.unflatten_tree("t", {**arrays, "t/00000": np.ones((2, 4), np.float32)}, template)
+    assert ckpt.unflatten_tree("t", {**arrays, "t/00000": np.ones((5, 3), np.float32)}, template, leading=False)["a"].shape == (5, 3)
+
+
+def test_params_round_trip_through_orbax(tmp_path):
+    params = {"actor": {"params": {"Dense_0": {"kernel": np.arange(12, dtype=np.float32).reshape(2, 3, 2)}}}}
+    ckpt.save_params(tmp_path, params)
+    ckpt.save_params(tmp_path, params)  # overwriting is fine
+    loaded = ckpt.load_params(tmp_path)
+    np.testing.assert_array_equal(loaded["actor"]["params"]["Dense_0"]["kernel"], params["actor"]["params"]["Dense_0"]["kernel"])
+    with pytest.raises(FileNotFoundError):
+        ckpt.load_params(tmp_path / "nothing")
+
+
+# --------------------------------------------------------------------------- slices
+def test_member_slices_pad_the_last_slice():
+    slices = driver.member_slices(8, 3)
+    assert [s.tolist() for s, _ in slices] == [[0, 1, 2], [3, 4, 5], [6, 7, 7]]
+    assert [n for _, n in slices] == [3, 3, 2]
+    assert [s.tolist() for s, _ in driver.member_slices(4, 0)] == [[0, 1, 2, 3]]
+    assert [s.tolist() for s, _ in driver.member_slices(2, 5)] == [[0, 1]]
+
+
+# --------------------------------------------------------------------------- resume (trains: one compile)
+@pytest.fixture(scope="module")
+def population():
+    return make_population(CONFIG, SWEEP, seeds=2)
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    return make_train(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(population, trainer):
+    return driver.run_population(CONFIG, population, trainer=trainer)
+
+
+def stop_after(chunks: int):
+    """A progress_fn that presses Ctrl-C after ``chunks`` chunks (after their checkpoint)."""
+    calls = []
+
+    def progress(step, metrics):
+        calls.append((step, dict(metrics)))
+        if len(calls) == chunks:
+            raise KeyboardInterrupt
+
+    return progress, calls
+
+
+def assert_same_results(a: driver.RunResult, b: driver.RunResult):
+    for table in ("episodes", "evaluations", "losses"):
+        ta, tb = getattr(a, table), getattr(b, table)
+        assert ta.keys() == tb.keys()
+        for column in ta:
+            np.testing.assert_array_equal(ta[column], tb[column], err_msg=f"{table}.{column}")
+    jax.tree.map(np.testing.assert_array_equal, a.params, b.params)
+
+
+@pytest.mark.slow
+def test_records_cover_every_real_member_and_chunk(uninterrupted, population):
+    ev = uninterrupted.evaluations
+    assert sorted(set(ev["member"].tolist())) == list(range(population.size))  # padding dropped
+    assert len(ev["member"]) == population.size * CONFIG.num_chunks * CONFIG.eval_episodes
+    assert sorted(set(ev["step"].tolist())) == [1000, 2000, 3000]
+    assert len(uninterrupted.losses["member"]) == population.size * CONFIG.num_chunks
+    eps = uninterrupted.episodes
+    assert np.all(eps["terminated"] | (eps["length"] == 200))  # the goal, or the 200-step time limit
+    for member in range(population.size):  # one env per member: episodes tile its steps
+        mine = eps["member"] == member
+        np.testing.assert_array_equal(np.cumsum(eps["length"][mine]), eps["step"][mine])
+    actor_kernel = uninterrupted.params["actor"]["params"]["MLP_0"]["Dense_0"]["kernel"]
+    assert actor_kernel.shape[0] == population.size
+    assert not np.array_equal(actor_kernel[0], actor_kernel[1])  # different seeds, different networks
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stop_at, every", [(4, 1), (5, 2)])
+def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, population, trainer, uninterrupted, stop_at, every):
+    progress, calls = stop_after(stop_at)
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, checkpoint_every=every, trainer=trainer)
+    meta = ckpt.load_checkpoint_meta(tmp_path)
+    expected = stop_at - stop_at % every  # the last checkpointed chunk
+    assert meta["slice"] * CONFIG.num_chunks + meta["chunks_done"] == expected
+    assert [m["agent_steps"] for _, m in calls] == [1000 * n for n in (3, 6, 9, 12, 15)][:stop_at]
+
+    (tmp_path / f".{ckpt.CHECKPOINT_FILE}.xyz.tmp").write_bytes(b"garbage of an interrupted write")
+    progress, calls = stop_after(10**9)
+    resumed = driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, trainer=trainer)
+    assert len(calls) == 3 * CONFIG.num_chunks - expected
+    assert calls[0][1]["agent_steps_start"] == 3000 * expected
+    assert_same_results(resumed, uninterrupted)
+
+
+@pytest.mark.slow
+def test_an_interrupted_checkpoint_write_keeps_the_last_good_one(tmp_path, population, trainer, uninterrupted, monkeypatch):
+    real_savez, saves = np.savez, []
+
+    def savez_interrupted_on_third(file, **arrays):
+        saves.append(1)
+        if len(saves) == 3:
+            file.write(b"PK partial")
+            raise KeyboardInterrupt
+        real_savez(file, **arrays)
+
+    monkeypatch.setattr(np, "savez", savez_interrupted_on_third)
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
+    monkeypatch.setattr(np, "savez", real_savez)
+    assert ckpt.load_checkpoint_meta(tmp_path)["chunks_done"] == 2  # the second save, intact
+    assert [p.name for p in tmp_path.iterdir()] == [ckpt.CHECKPOINT_FILE]
+    assert_same_results(driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer), uninterrupted)
+
+
+@pytest.mark.slow
+def test_a_finished_checkpoint_gives_the_results_without_training(tmp_path, population, trainer, uninterrupted):
+    driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
+    progress, calls = stop_after(10**9)
+    again = driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, trainer=trainer)
+    assert calls == [] and again.timings["agent_steps_trained"] == 0
+    assert_same_results(again, uninterrupted)
+
+
+def test_a_checkpoint_of_another_run_is_refused(tmp_path, population, trainer):
+    ckpt.save_checkpoint(tmp_path, {}, {**driver.run_fingerprint(CONFIG, population, 3), "seeds": [9] * population.size})
+    with pytest.raises(ckpt.CheckpointError, match="another run.*seeds"):
+        driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)

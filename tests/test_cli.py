@@ -1,0 +1,223 @@
+"""The command line: every bad input is one ``error:`` line, exit 2 and no directory; a run, a resume."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from ddpg_jax import checkpoint, run
+from ddpg_jax.config import FIELDS
+
+# See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
+if jax.config.jax_compilation_cache_dir is None:
+    jax.config.update("jax_compilation_cache_dir", str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache"))
+
+TINY = """\
+from ddpg_jax import Config
+config = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
+                max_episode_steps=200, eval_episodes=2, members_per_chunk=3)
+sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
+seeds = 2
+name = "tiny"
+"""
+
+
+def write_config(directory: Path, text: str = TINY, name: str = "cfg.py") -> Path:
+    path = directory / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def fails(argv, capsys, expected: str) -> str:
+    """Run ``main(argv)``; assert exit 2 and one ``error:`` line containing ``expected``."""
+    assert run.main([str(a) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert expected in err, err
+    return err
+
+
+# --------------------------------------------------------------------------- bad input
+BAD_SETS = [
+    (["--set", "batch_size=abc"], "batch_size takes an integer"),
+    (["--set", "batchsize=64"], "did you mean 'batch_size'"),
+    (["--set", "batch_size"], "expected field=value"),
+    (["--set", "ou_theta=0"], "ou_theta=0.0: must be in (0, 2)"),
+    (["--set", "tau=1.5"], "tau=1.5: must be in (0, 1]"),
+    (["--set", "batch_size=4096"], "larger than buffer_size=2000"),
+    (["--set", "total_steps=-3000"], "total_steps=-3000: must be > 0"),
+    (["--set", "env=MountainCar"], "did you mean 'MountainCarContinuous-v0'"),
+    (["--set", "noise=brownian"], "must be one of 'ou'"),
+    (["--set", "env=gymnax:NoSuchEnv-v0"], "cannot build environment 'gymnax:NoSuchEnv-v0'"),
+    (["--set", "hidden_sizes=64,x"], "hidden_sizes takes comma-separated integers"),
+    (["--set", "ou_max_sigma=0.9"], "the sweep sets ou_max_sigma"),
+    (["--seeds", "0"], "seeds must be a positive integer"),
+    (["--seeds", "two"], "invalid int value: 'two'"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+]
+
+
+@pytest.mark.parametrize("extra, expected", BAD_SETS, ids=[" ".join(e) for e, _ in BAD_SETS])
+def test_bad_command_line(tmp_path, capsys, extra, expected):
+    out = tmp_path / "out"
+    fails([write_config(tmp_path), "--out", out, *extra], capsys, expected)
+    assert not out.exists()
+
+
+BAD_FILES = [
+    ("config = Config(\n", "syntax error"),
+    ("x = 1\n", "defines no `config`"),
+    ("config = {'tau': 0.1}\n", "`config` must be a ddpg_jax.Config, got dict"),
+    ("from ddpg_jax import Config\nconfig = Config(tau=2.0)\n", "tau=2.0: must be in (0, 1]"),
+    ("import nothing_here\n", "raised ModuleNotFoundError"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'batch_size': [32, 64]}\n", "cannot sweep 'batch_size': it is a static field"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'ou_thetta': [0.1]}\n", "did you mean 'ou_theta'"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'tau': [0.5, 2.0]}\n", "tau=2.0: must be in (0, 1]"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = [0.1]\n", "`sweep` must be a dict"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep_mode = 'product'\n", "sweep mode must be 'grid' or 'zip'"),
+    ("from ddpg_jax import Config\nconfig = Config()\nseeds = 2.5\n", "`seeds` must be int"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweeps = {'tau': [0.1]}\n", "did you mean 'sweep'"),
+    ("from ddpg_jax import Config\nconfig = Config()\nname = 'a/b'\n", "names the run directory"),
+]
+
+
+@pytest.mark.parametrize("text, expected", BAD_FILES, ids=[e for _, e in BAD_FILES])
+def test_bad_config_file(tmp_path, capsys, text, expected):
+    out = tmp_path / "out"
+    fails([write_config(tmp_path, text), "--out", out], capsys, expected)
+    assert not out.exists()
+
+
+def test_missing_or_unreadable_config_file(tmp_path, capsys):
+    fails([tmp_path / "nope.py", "--out", tmp_path / "out"], capsys, "does not exist")
+    fails([tmp_path, "--out", tmp_path / "out"], capsys, "is a directory")
+    fails([], capsys, "give a config file, or --resume")
+    assert not (tmp_path / "out").exists()
+
+
+def test_existing_run_directory(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    fails([write_config(tmp_path), "--out", out], capsys, "already exists; pass --force")
+    fails([write_config(tmp_path), "--out", out, "--force"], capsys, "is not a run directory; refusing to delete it")
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
+def test_bad_resume(tmp_path, capsys):
+    fails(["--resume", tmp_path], capsys, "is not a run directory")
+    fails(["--resume", tmp_path / "nothing"], capsys, "is not a run directory")
+    (tmp_path / "config.json").write_text("{not json")
+    fails(["--resume", tmp_path], capsys, "is not a readable run config")
+    fails(["--resume", tmp_path, "--set", "tau=0.1"], capsys, "drop --set")
+
+
+def test_set_values_are_typed_by_the_field():
+    assert run.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)"]) == {
+        "hidden_sizes": (32,), "batch_size": 100, "tau": 0.05, "env": "Swimmer-v5",
+    }
+
+
+def test_help_in_a_subprocess():
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    for name in FIELDS:
+        assert f"  {name} = " in done.stdout, name
+    assert "static fields" in done.stdout and "sweepable fields" in done.stdout
+    assert "--resume RUN_DIR" in done.stdout and "sweep_mode" in done.stdout
+
+
+# --------------------------------------------------------------------------- real runs
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """One complete CLI run of the tiny config (8 members in 3 slices, 3 chunks each)."""
+    base = tmp_path_factory.mktemp("cli")
+    out = base / "run"
+    assert run.main([str(write_config(base)), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+@pytest.mark.slow
+def test_run_directory_layout(finished_run):
+    names = {p.name for p in finished_run.iterdir()}
+    assert {"config.json", "episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md",
+            "learning_curves.png", "heatmap.png", "params", "timings.json"} <= names
+    assert checkpoint.CHECKPOINT_FILE not in names  # removed once the results are complete
+
+    record = json.loads((finished_run / "config.json").read_text())
+    assert record["config"]["members_per_chunk"] == 3 and record["seeds"] == 2
+    assert record["sweep"] == {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
+    assert len(record["members"]) == 8 and record["members"][5] == {"member": 5, "combination": 2, "seed": 1, "ou_max_sigma": 0.6, "critic_lr": 1e-3}
+    assert record["environment"]["packages"]["jax"] == jax.__version__ and record["environment"]["devices"]
+    assert record["solve_threshold"] == 90.0 and "--quiet" in record["command"]
+
+    episodes = pd.read_csv(finished_run / "episodes.csv")
+    assert list(episodes.columns[:5]) == ["member", "combination", "seed", "ou_max_sigma", "critic_lr"]
+    evals = pd.read_csv(finished_run / "eval.csv")
+    assert len(evals) == 8 * 3 * 2 and set(evals["step"]) == {1000, 2000, 3000}
+    summary = pd.read_csv(finished_run / "summary.csv")
+    assert len(summary) == 4 and (summary["seeds"] == 2).all()
+    assert (summary["ci95_low"] <= summary["final_eval_return"]).all() and (summary["final_eval_return"] <= summary["ci95_high"]).all()
+    final = evals[evals["step"] == 3000].groupby("member")["return"].mean()
+    assert summary.loc[0, "final_eval_return"] == pytest.approx(final.loc[[0, 1]].mean(), rel=1e-6)
+
+    params = checkpoint.load_params(finished_run)
+    assert set(params) == {"actor", "critic", "target_actor", "target_critic"}
+    assert all(leaf.shape[0] == 8 for leaf in jax.tree.leaves(params))
+
+
+@pytest.mark.slow
+def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, monkeypatch, finished_run):
+    class CtrlCAfterFourChunks(run.ProgressBar):
+        calls = 0
+
+        def __call__(self, step, metrics):
+            super().__call__(step, metrics)
+            type(self).calls += 1
+            if self.calls == 4:
+                raise KeyboardInterrupt
+
+    out = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        patch.setattr(run, "ProgressBar", CtrlCAfterFourChunks)
+        assert run.main([str(write_config(tmp_path)), "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "4 of 9 chunks checkpointed" in err and f"--resume {out}" in err
+    assert (out / checkpoint.CHECKPOINT_FILE).exists() and not (out / "summary.csv").exists()
+
+    assert run.main(["--resume", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "resuming 8 members" in captured.err and "| final eval return |" in captured.out
+    assert "warning" not in captured.err  # same versions and devices as the interrupted run
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
+        assert (out / name).read_text() == (finished_run / name).read_text(), name
+    jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
+    assert len(json.loads((out / "config.json").read_text())["resumed"]) == 1
+
+    fails(["--resume", out], capsys, "already complete")
+
+
+def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
+    import io
+
+    stream = io.StringIO()
+    bar = run.ProgressBar(stream=stream, width=10)
+    metrics = {
+        "agent_steps": 12_000, "agent_steps_start": 6_000, "agent_steps_total": 24_000, "env_steps": 1_000,
+        "env_steps_total": 3_000, "slice": 1, "num_slices": 3, "members": 3,
+        "eval/episode_return": -1.234, "train/episode_return": float("nan"), "time/agent_steps_per_second": 15_300.0,
+    }
+    bar(12_000, metrics)
+    bar.close()
+    line = stream.getvalue()
+    assert line.count("\n") == 1 and "\r" not in line
+    assert line.startswith("[#####-----]  50% | slice 2/3 | 1,000/3,000 env steps | 15.3k agent-steps/s | eval -1.23 | train - |")

@@ -1,0 +1,155 @@
+"""Tables, statistics and plots of a run directory, on synthetic records (no training)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ddpg_jax import outputs
+from ddpg_jax.config import Config
+from ddpg_jax.driver import RunResult
+from ddpg_jax.population import make_population
+
+CONFIG = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000)
+SWEEP = {"ou_theta": [0.15, 0.25], "ou_max_sigma": [0.3, 0.6]}
+SEEDS = 3
+
+
+@pytest.fixture(scope="module")
+def population():
+    return make_population(CONFIG, SWEEP, seeds=SEEDS)  # 4 combinations x 3 seeds, combination-major
+
+
+def synthetic_result(population, eval_returns) -> RunResult:
+    """Records of a fake run: ``eval_returns[member, eval]`` at steps 1000, 2000, 3000, two episodes each."""
+    members, evals = eval_returns.shape
+    steps = 1000 * (1 + np.arange(evals))
+    m, e, k = np.meshgrid(np.arange(members), np.arange(evals), np.arange(2), indexing="ij")
+    evaluations = {
+        "member": m.ravel(), "step": steps[e.ravel()], "eval_episode": k.ravel(),
+        "return": (eval_returns[m, e] + np.where(k == 0, -1.0, 1.0)).ravel(),  # mean over the 2 episodes is exact
+        "length": np.full(m.size, 200), "terminated": np.zeros(m.size, bool),
+    }
+    # Two training episodes per member per 1000 steps, ending at steps 500, 1000, ...; given out of order.
+    ep_m, ep_i = np.meshgrid(np.arange(members), np.arange(2 * evals)[::-1], indexing="ij")
+    episodes = {
+        "member": ep_m.ravel(), "env": np.zeros(ep_m.size, int), "step": 500 * (1 + ep_i.ravel()),
+        "return": ep_i.ravel().astype(float), "length": np.full(ep_m.size, 500), "terminated": ep_i.ravel() % 2 == 0,
+    }
+    lm, le = np.meshgrid(np.arange(members), np.arange(evals), indexing="ij")
+    losses = {
+        "member": lm.ravel(), "step": steps[le.ravel()], "critic_loss": np.full(lm.size, 2.0),
+        "actor_loss": np.full(lm.size, -1.0), "q_mean": np.full(lm.size, 0.5),
+    }
+    return RunResult(episodes=episodes, evaluations=evaluations, losses=losses, params={}, timings={})
+
+
+# --------------------------------------------------------------------------- bootstrap
+def test_bootstrap_one_seed_is_the_point():
+    assert outputs.bootstrap_mean_ci(np.array([3.5])) == (3.5, 3.5, 3.5)
+
+
+def test_bootstrap_is_seeded_and_brackets_the_mean():
+    values = np.random.default_rng(1).normal(10, 2, size=20)
+    first = outputs.bootstrap_mean_ci(values)
+    assert first == outputs.bootstrap_mean_ci(values)
+    mean, low, high = first
+    assert mean == pytest.approx(values.mean())
+    assert low < mean < high
+    # A 95% CI of a mean of 20 normal(., 2) draws is about +-2*2/sqrt(20) = +-0.9 wide.
+    assert 0.5 < high - low < 3.0
+
+
+def test_bootstrap_curves_ignore_missing_points():
+    curves = np.array([[1.0, np.nan, 5.0], [3.0, 4.0, np.nan]])
+    mean, low, high = outputs.bootstrap_mean_ci(curves)
+    np.testing.assert_allclose(mean, [2.0, 4.0, 5.0])
+    np.testing.assert_allclose(low[1:], [4.0, 5.0])  # one seed with data: the CI is the point
+    np.testing.assert_allclose(high[1:], [4.0, 5.0])
+    assert 1.0 <= low[0] < high[0] <= 3.0
+
+
+# --------------------------------------------------------------------------- tables
+def test_episode_table_is_tidy_and_counts_episodes_per_member(population):
+    result = synthetic_result(population, np.zeros((population.size, 3)))
+    df = outputs.episode_table(result.episodes, population)
+    assert list(df.columns) == ["member", "combination", "seed", "ou_theta", "ou_max_sigma", "episode", "env", "step", "return", "length", "terminated"]
+    for _, group in df.groupby("member"):
+        assert list(group["episode"]) == list(range(6))
+        assert group["step"].is_monotonic_increasing
+    row = df[df["member"] == 4].iloc[0]  # member 4: combination 1, seed 1
+    assert (row["combination"], row["seed"], row["ou_theta"], row["ou_max_sigma"]) == (1, 1, 0.15, 0.6)
+
+
+def test_write_table_writes_parquet_only_with_pyarrow(tmp_path, monkeypatch):
+    monkeypatch.setattr(outputs.importlib.util, "find_spec", lambda name: None)
+    paths = outputs.write_table(pd.DataFrame({"a": [1, 2]}), tmp_path / "t")
+    assert paths == [tmp_path / "t.csv"] and not (tmp_path / "t.parquet").exists()
+    assert pd.read_csv(paths[0])["a"].tolist() == [1, 2]
+
+
+# --------------------------------------------------------------------------- summary
+def test_steps_to_solve_is_the_first_eval_at_threshold():
+    curves = pd.DataFrame([[10, 95, 80], [0, 10, 20], [90, 100, 100]], columns=[1000, 2000, 3000])
+    np.testing.assert_array_equal(outputs.steps_to_solve(curves, 90.0).to_numpy(), [2000, np.nan, 1000])
+    assert outputs.steps_to_solve(curves, None).isna().all()
+
+
+def test_summary_per_combination(population):
+    # Combination c, seed s: eval returns c*10 + s at every eval; seed 2 of combination 3 reaches 100 at step 2000.
+    returns = np.array([[10.0 * c + s] * 3 for c in range(4) for s in range(SEEDS)])
+    returns[11, 1:] = 100.0
+    result = synthetic_result(population, returns)
+    evals = outputs.eval_table(result.evaluations, population)
+    losses = outputs.loss_table(result.losses, population)
+    summary = outputs.summarise(evals, losses, population, threshold=90.0)
+    assert len(summary) == 4
+    assert summary.loc[0, "final_eval_return"] == pytest.approx(1.0)  # seeds 0, 1, 2
+    assert summary.loc[0, "ci95_low"] >= 0.0 and summary.loc[0, "ci95_high"] <= 2.0
+    assert summary.loc[3, "final_eval_return"] == pytest.approx((30 + 31 + 100) / 3)
+    assert summary.loc[3, "solved_fraction"] == pytest.approx(1 / 3)
+    assert summary.loc[3, "median_steps_to_solve"] == 2000
+    assert summary.loc[0, "solved_fraction"] == 0.0 and math.isnan(summary.loc[0, "median_steps_to_solve"])
+    assert summary.loc[2, "final_critic_loss"] == pytest.approx(2.0)
+    assert (summary["ou_theta"].tolist(), summary["ou_max_sigma"].tolist()) == ([0.15, 0.15, 0.25, 0.25], [0.3, 0.6, 0.3, 0.6])
+
+    markdown = outputs.summary_markdown(summary, population.swept, "test", 90.0)
+    assert "| ou_theta | ou_max_sigma |" in markdown and "33%" in markdown and "reached 90" in markdown
+    unknown = outputs.summarise(evals, losses, population, threshold=None)
+    assert unknown["solved_fraction"].isna().all()
+    assert "solved" not in outputs.summary_markdown(unknown, population.swept, "test", None).splitlines()[2]
+
+
+def test_solve_thresholds_are_known_for_the_report_environments():
+    assert outputs.solve_threshold("MountainCarContinuous-v0") == 90.0
+    assert outputs.solve_threshold("Swimmer-v5") == 360.0
+    assert outputs.solve_threshold("gymnax:Pendulum-v1") is None
+
+
+# --------------------------------------------------------------------------- everything, plots included
+def test_write_results_writes_the_layout(tmp_path, population):
+    result = synthetic_result(population, np.arange(population.size * 3, dtype=float).reshape(-1, 3))
+    summary, markdown = outputs.write_results(tmp_path, result, population, "synthetic", 3000, 90.0)
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md", "learning_curves.png", "heatmap.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert (tmp_path / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "summary.md").read_text() == markdown
+    pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "summary.csv"), summary, check_dtype=False)
+
+
+def test_no_heatmap_without_a_two_field_sweep(tmp_path):
+    population = make_population(CONFIG, {"tau": [0.01, 0.1]}, seeds=2)
+    result = synthetic_result(population, np.zeros((population.size, 3)))
+    outputs.write_results(tmp_path, result, population, "one field", 3000, None)
+    assert (tmp_path / "learning_curves.png").exists() and not (tmp_path / "heatmap.png").exists()
+
+
+def test_smoothed_training_returns_is_a_moving_average_held_between_episodes():
+    episodes = pd.DataFrame({"member": [0, 0, 0], "step": [100, 200, 900], "return": [1.0, 3.0, 10.0]})
+    grid, values = outputs.smoothed_training_returns(episodes, [0, 1], total_steps=1000, points=10, window=0.2)
+    np.testing.assert_array_equal(grid, np.arange(100, 1001, 100))
+    np.testing.assert_array_equal(values[0], [1, 2, 3, 3, 3, 3, 3, 3, 10, 10])
+    assert np.isnan(values[1]).all()  # no episodes yet
