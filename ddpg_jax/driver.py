@@ -34,6 +34,7 @@ import numpy as np
 from ddpg_jax import checkpoint as ckpt
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
 from ddpg_jax.population import Population
+from ddpg_jax.sharding import is_writer, make_mesh, pad_members, shard_trainer, to_host
 from ddpg_jax.train import ChunkMetrics, Trainer, make_train, member_keys
 
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
@@ -95,16 +96,25 @@ class Records:
 
 
 # --------------------------------------------------------------------------- member slices
-def member_slices(population_size: int, members_per_chunk: int) -> list[tuple[np.ndarray, int]]:
+def slice_size(population_size: int, members_per_chunk: int) -> int:
+    """Real members per slice: ``members_per_chunk``, or everyone when it is 0 or larger."""
+    return population_size if members_per_chunk <= 0 else min(members_per_chunk, population_size)
+
+
+def member_slices(population_size: int, members_per_chunk: int, multiple: int = 1) -> list[tuple[np.ndarray, int]]:
     """``(member indices padded to the slice size, number of real members)`` per slice.
 
     ``members_per_chunk=0`` (or a value >= the population) means one slice of everyone.
+    Every slice is padded (repeating its last member) to one size, a multiple of
+    ``multiple`` (the device count, so that a slice shards evenly), so all slices share
+    one compile.
     """
-    size = population_size if members_per_chunk <= 0 else min(members_per_chunk, population_size)
+    size = slice_size(population_size, members_per_chunk)
+    padded_size = -(-size // multiple) * multiple
     slices = []
     for start in range(0, population_size, size):
         real = np.arange(start, min(start + size, population_size))
-        padded = np.concatenate([real, np.full(size - real.size, real[-1])])
+        padded = np.concatenate([real, np.full(padded_size - real.size, real[-1])])
         slices.append((padded, int(real.size)))
     return slices
 
@@ -116,6 +126,7 @@ def chunk_records(metrics: ChunkMetrics, members: np.ndarray, n_real: int, chunk
     ``t`` of the run ends at step ``(t + 1) * num_envs``; an evaluation after chunk
     ``c`` is at step ``(c + 1) * eval_every``.
     """
+    metrics = to_host(metrics)
     ep = jax.tree.map(lambda x: np.asarray(x)[:n_real], metrics.episodes)
     m, t, e = np.nonzero(ep.done)
     first_iteration = chunk_index * config.chunk_iterations
@@ -159,18 +170,18 @@ def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, flo
 
 def final_params(state) -> dict:
     """The four networks of every member of a slice's state, as host arrays."""
-    agent = state.members.agent
+    agent = to_host(state.members.agent)
     return {name: jax.tree.map(lambda x: np.array(x), getattr(agent, name)) for name in PARAM_FIELDS}
 
 
 # --------------------------------------------------------------------------- checkpoints
-def run_fingerprint(config: Config, population: Population, slice_size: int) -> dict:
+def run_fingerprint(config: Config, population: Population, members_per_slice: int) -> dict:
     """What a checkpoint must share with the run that resumes it (JSON-able, exact)."""
     return {
         "config": config.to_dict(),
         "seeds": [int(s) for s in population.seeds],
         "hparams": {name: np.asarray(getattr(population.hparams, name)).tolist() for name in SWEEPABLE_FIELDS},
-        "slice_size": slice_size,
+        "slice_size": members_per_slice,
     }
 
 
@@ -190,10 +201,14 @@ class _Position:
     done_params: list = dataclasses.field(default_factory=list)  # final params of finished slices
 
 
-def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int) -> None:
+def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int, n_real: int) -> None:
     arrays = position.records.to_arrays()
     if position.state is not None:
-        arrays.update(ckpt.flatten_tree("state", position.state))
+        # Only the real members: the padding depends on the device count, which may
+        # differ when the run resumes.
+        real = to_host(position.state)
+        real = real._replace(members=jax.tree.map(lambda x: x[:n_real], real.members))
+        arrays.update(ckpt.flatten_tree("state", real))
     if position.done_params:
         arrays.update(ckpt.flatten_tree("params", _concat_params(position.done_params)))
     meta = {
@@ -207,7 +222,7 @@ def _save(directory, position: _Position, fingerprint: dict, num_slices: int, nu
     ckpt.save_checkpoint(directory, arrays, meta)
 
 
-def _load(directory, fingerprint: dict, state_template, params_template) -> _Position | None:
+def _load(directory, fingerprint: dict, state_template, params_template, slices) -> _Position | None:
     loaded = ckpt.load_checkpoint(directory)
     if loaded is None:
         return None
@@ -220,7 +235,9 @@ def _load(directory, fingerprint: dict, state_template, params_template) -> _Pos
         )
     position = _Position(slice=meta["slice"], chunks_done=meta["chunks_done"], records=Records.from_arrays(arrays))
     if meta["chunks_done"]:
-        position.state = jax.device_put(ckpt.unflatten_tree("state", arrays, state_template))
+        state = ckpt.unflatten_tree("state", arrays, state_template, leading=False)
+        padded = slices[meta["slice"]][0].size
+        position.state = jax.device_put(state._replace(members=pad_members(state.members, padded)))
     if meta["slice"]:
         position.done_params = [ckpt.unflatten_tree("params", arrays, params_template, leading=False)]
     return position
@@ -257,6 +274,7 @@ def run_population(
     checkpoint_dir: str | Path | None = None,
     checkpoint_every: int = 1,
     trainer: Trainer | None = None,
+    devices=None,
 ) -> RunResult:
     """Train every member of ``population`` for ``config.total_steps`` and return the records.
 
@@ -277,6 +295,10 @@ def run_population(
       checkpoint_every: write a checkpoint every this many chunks (counted over the
         whole run), and always after a slice's last chunk.
       trainer: a prebuilt ``make_train(config)``, to share its compile between calls.
+      devices: the devices to shard each slice's members over (default: all of
+        ``jax.devices()``, every host's in a multi-host run). A slice is padded to a
+        multiple of their number; checkpoints hold only real members, so a run can
+        resume on a different number of devices.
 
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
     resume point, and the exception propagates.
@@ -284,16 +306,18 @@ def run_population(
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     trainer = trainer if trainer is not None else make_train(config)
-    slices = member_slices(population.size, config.members_per_chunk)
-    slice_size = slices[0][0].size
-    fingerprint = run_fingerprint(config, population, slice_size)
+    devices = jax.devices() if devices is None else list(devices)
+    if len(devices) > 1:  # members are independent: split each slice over the devices
+        trainer = shard_trainer(trainer, make_mesh(devices))
+    slices = member_slices(population.size, config.members_per_chunk, multiple=len(devices))
+    fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_chunk))
     first = population.select(slices[0][0])
     state_template = jax.eval_shape(trainer.init, member_keys(first.seeds), first.hparams)
     params_template = {name: getattr(state_template.members.agent, name) for name in PARAM_FIELDS}
 
     position = None
     if checkpoint_dir is not None:
-        position = _load(checkpoint_dir, fingerprint, state_template, params_template)
+        position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices)
     position = position or _Position()
 
     timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
@@ -324,9 +348,9 @@ def run_population(
             else:
                 position.chunks_done, position.state = done, state
 
-            if checkpoint_dir is not None and (position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0):
+            if checkpoint_dir is not None and is_writer() and (position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0):
                 t1 = time.perf_counter()
-                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks)
+                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks, n_real)
                 timings["checkpoint"] += time.perf_counter() - t1
             if progress_fn is not None:
                 t1 = time.perf_counter()

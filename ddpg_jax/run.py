@@ -28,13 +28,13 @@ import types
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TextIO
 
-from ddpg_jax import checkpoint, driver, outputs
+from ddpg_jax import checkpoint, driver, outputs, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population, make_population
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "name", "base_seed", "solve_threshold")
+CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold")
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -49,13 +49,14 @@ class RunSpec:
     config: Config
     sweep: dict = dataclasses.field(default_factory=dict)
     sweep_mode: str = "grid"
+    tied: dict = dataclasses.field(default_factory=dict)
     seeds: int = 1
     base_seed: int = 0
     name: str = "run"
     solve_threshold: float | None = None  # None: the environment's default, if known
 
     def population(self) -> Population:
-        return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode)
+        return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
 
     @property
     def threshold(self) -> float | None:
@@ -67,6 +68,7 @@ class RunSpec:
             "config": self.config.to_dict(),
             "sweep": self.sweep,
             "sweep_mode": self.sweep_mode,
+            "tied": self.tied,
             "seeds": self.seeds,
             "base_seed": self.base_seed,
             "solve_threshold": self.threshold,
@@ -78,6 +80,7 @@ class RunSpec:
             config=Config(**d["config"]),
             sweep=dict(d["sweep"]),
             sweep_mode=d["sweep_mode"],
+            tied=dict(d.get("tied", {})),
             seeds=d["seeds"],
             base_seed=d["base_seed"],
             name=d["name"],
@@ -116,6 +119,7 @@ def load_config_file(path: str | Path) -> RunSpec:
         config=config,
         sweep=sweep,
         sweep_mode=_typed(path, namespace, "sweep_mode", str, "grid"),
+        tied=dict(_typed(path, namespace, "tied", Mapping, {})),
         seeds=_typed(path, namespace, "seeds", int, 1),
         base_seed=_typed(path, namespace, "base_seed", int, 0),
         name=_typed(path, namespace, "name", str, path.stem),
@@ -372,6 +376,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (the summary is still printed at the end)")
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
+                             "DDPG_JAX_NUM_PROCESSES, DDPG_JAX_PROCESS_ID); every host runs the same command, process 0 writes")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
     return parser
@@ -445,13 +452,14 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         plan.record.setdefault("resumed", []).append(
             {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv], "environment": here}
         )
-    elif run_dir.exists():
+    elif run_dir.exists() and sharding.is_writer():
         shutil.rmtree(run_dir)  # check_out_dir allowed it: --force on a run directory, or an empty one
-    run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
+    if sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
+        run_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
 
     config, population = plan.spec.config, plan.population
-    progress = None if args.quiet else ProgressBar()
+    progress = None if args.quiet or not sharding.is_writer() else ProgressBar()
     if progress:
         resumed_from = driver.describe_checkpoint(run_dir) if plan.resuming else None
         progress.note(
@@ -465,6 +473,8 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         )
         if progress:
             progress.close()
+        if not sharding.is_writer():
+            return 0
         markdown = write_run_results(run_dir, plan.spec, population, result)
     except KeyboardInterrupt:  # the checkpoint stays until every result is written, so --resume always works
         if progress:
@@ -513,6 +523,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
+        if args.distributed:
+            sharding.initialize_distributed()
         plan = prepare(args, argv)
     except SystemExit as e:  # --help
         return int(e.code or 0)

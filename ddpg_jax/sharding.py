@@ -97,3 +97,17 @@ def initialize_distributed(coordinator_address: str | None = None, num_processes
     if process_id is None and "DDPG_JAX_PROCESS_ID" in os.environ:
         process_id = int(os.environ["DDPG_JAX_PROCESS_ID"])
     jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id)
+
+
+def to_host(tree):
+    """Device arrays as numpy on this host; in a multi-host run, gathered from every host."""
+    if jax.process_count() == 1:
+        return jax.device_get(tree)
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
+
+
+def is_writer() -> bool:
+    """Only process 0 writes the run directory and checkpoints in a multi-host run."""
+    return jax.process_index() == 0

@@ -67,3 +67,53 @@ def test_sharded_equals_unsharded_with_padding():
     assert result["param_diff"] < 1e-5
     assert result["eval_diff"] < 1e-3
     assert result["whole_diff"] < 1e-3
+
+
+RESUME_SCRIPT = textwrap.dedent(
+    """
+    import json, sys
+    import jax, numpy as np
+    from ddpg_jax import Config, make_population
+    from ddpg_jax.driver import run_population
+
+    cfg = Config(total_steps=600, eval_every=200, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=1)  # 3 members: padded to 4 on 4 devices
+    mode, ckpt_dir = sys.argv[1], sys.argv[2]
+
+    def stop_after_one(step, metrics):
+        if metrics["env_steps"] >= 200:
+            raise KeyboardInterrupt
+
+    if mode == "interrupt":
+        try:
+            run_population(cfg, pop, progress_fn=stop_after_one, checkpoint_dir=ckpt_dir)
+        except KeyboardInterrupt:
+            pass
+        print(json.dumps({"devices": jax.device_count()}))
+    else:
+        result = run_population(cfg, pop, checkpoint_dir=ckpt_dir if mode == "resume" else None)
+        print(json.dumps({"devices": jax.device_count(), "eval": result.evaluations["return"].tolist(),
+                          "actor": [float(np.asarray(x).sum()) for x in jax.tree.leaves(result.params["actor"])]}))
+    """
+)
+
+
+def _run_resume(mode: str, ckpt_dir: str, devices: int) -> dict:
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", RESUME_SCRIPT, mode, ckpt_dir], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_resume_on_a_different_number_of_devices(tmp_path):
+    """Interrupted on 4 devices (3 members padded to 4), resumed on 1: the same results."""
+    assert _run_resume("interrupt", str(tmp_path), devices=4)["devices"] == 4
+    resumed = _run_resume("resume", str(tmp_path), devices=1)
+    straight = _run_resume("straight", str(tmp_path / "unused"), devices=1)
+    assert resumed["devices"] == 1
+    assert len(resumed["eval"]) == len(straight["eval"]) == 3 * 3 * 2
+    # Sharded and unsharded arithmetic agree to float rounding, not bit for bit.
+    assert max(abs(a - b) for a, b in zip(resumed["eval"], straight["eval"])) < 1e-2
+    assert max(abs(a - b) for a, b in zip(resumed["actor"], straight["actor"])) < 1e-3
