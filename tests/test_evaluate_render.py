@@ -1,0 +1,107 @@
+"""Evaluation on the Gymnasium references and rendering, on a tiny finished run."""
+
+import json
+import os
+
+import gymnasium as gym
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+from ddpg_jax import evaluate, render
+from ddpg_jax.checkpoint import load_params
+from ddpg_jax.run import main as run_main
+from ddpg_jax.run import read_run_dir
+from ddpg_jax.train import make_train
+
+CONFIG = """
+from ddpg_jax import Config
+config = Config(total_steps=1000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                learning_starts=64, max_episode_steps=200, eval_episodes=1)
+sweep = {"ou_theta": [0.1, 0.25]}
+seeds = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    (root / "cfg.py").write_text(CONFIG)
+    out = root / "run"
+    assert run_main([str(root / "cfg.py"), "--out", str(out), "--quiet", "--no-compile-cache"]) == 0
+    return out
+
+
+def test_gymnasium_evaluation_matches_a_direct_rollout(run_dir):
+    spec, _ = read_run_dir(run_dir)
+    df = evaluate.evaluate_run(run_dir, episodes=2, members=[1, 3], seed=5)
+    assert len(df) == 4 and set(df["member"]) == {1, 3}
+    assert set(df["combination"]) == {0, 1} and np.all(df["length"] <= 200)
+    # The batched lockstep evaluation equals a plain Gymnasium loop for one member and episode.
+    trainer = make_train(spec.config)
+    actor = jax.tree.map(lambda x: np.asarray(x)[3], load_params(run_dir)["actor"])
+    env = gym.make("MountainCarContinuous-v0", max_episode_steps=200)
+    obs, _ = env.reset(seed=5 + 2)  # member 3 is the second member asked for: its episodes start at seed + 2
+    total, done = 0.0, False
+    while not done:
+        obs, r, te, tr, _ = env.step(np.asarray(trainer.act(actor, obs.astype(np.float32))))
+        total, done = total + r, te or tr
+    row = df[(df["member"] == 3) & (df["episode"] == 0)].iloc[0]
+    assert row["return"] == pytest.approx(total, abs=1e-4)
+
+
+def test_evaluate_cli_writes_tables_and_summary(run_dir, capsys):
+    assert evaluate.main([str(run_dir), "--episodes", "1"]) == 0
+    df = pd.read_csv(run_dir / "gymnasium_eval.csv")
+    assert len(df) == 4 and {"return", "length", "terminated", "ou_theta", "seed"} <= set(df.columns)
+    text = (run_dir / "gymnasium_summary.md").read_text()
+    assert "gymnasium mean" in text and "in-JAX final eval" in text
+    assert evaluate.main([str(run_dir), "--member", "9"]) == 2
+    assert "member 9 does not exist" in capsys.readouterr().err
+
+
+def test_render_mountain_car_gif(run_dir, tmp_path):
+    from PIL import Image
+
+    path, total = render.render_member(run_dir, member=0, out=tmp_path / "car.gif", steps=60, every=3)
+    with Image.open(path) as img:
+        assert img.n_frames == 21  # the reset state and 60 steps, every 3rd
+        frame = np.asarray(img.convert("RGB"))
+    assert frame.shape == (320, 480, 3) and frame.std() > 5  # something was drawn
+    assert np.isfinite(total)
+    assert render.main([str(run_dir), "--member", "7"]) == 2
+
+
+def _gl_available() -> bool:
+    import subprocess
+    import sys
+
+    code = "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); r = mujoco.Renderer(m, 8, 8); r.render()"
+    env = dict(os.environ, MUJOCO_GL=render.default_gl_backend(), PYOPENGL_PLATFORM=render.default_gl_backend())
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _gl_available(), reason="no OpenGL for MuJoCo here (install libosmesa6); .ci/run installs it")
+def test_render_swimmer_frames_with_mujoco(tmp_path):
+    import subprocess
+    import sys
+
+    code = f"""
+import json, jax, numpy as np
+from ddpg_jax import Config, make_population, make_train, member_keys
+from ddpg_jax.render import rollout, swimmer_frames, write_video
+cfg = Config(env="Swimmer-v5", hidden_sizes=(8, 8))
+trainer, pop = make_train(cfg), make_population(cfg)
+actor = jax.tree.map(lambda x: x[0], trainer.init(member_keys(pop.seeds), pop.hparams).members.agent.actor)
+states, total = rollout(trainer, actor, steps=10)
+frames = swimmer_frames(trainer.env, states, width=64, height=48)
+write_video(frames, r"{tmp_path / 'swim.gif'}")
+print(json.dumps(dict(n=len(frames), shape=list(frames[0].shape), std=float(np.std(frames[0])))))
+"""
+    env = dict(os.environ, MUJOCO_GL=render.default_gl_backend(), PYOPENGL_PLATFORM=render.default_gl_backend())
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["n"] == 11 and result["shape"] == [48, 64, 3] and result["std"] > 1.0  # the scene was drawn
+    assert (tmp_path / "swim.gif").stat().st_size > 0
