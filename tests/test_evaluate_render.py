@@ -82,6 +82,7 @@ def _gl_available() -> bool:
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True).returncode == 0
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not _gl_available(), reason="no OpenGL for MuJoCo here (install libosmesa6); .ci/run installs it")
 def test_render_swimmer_frames_with_mujoco(tmp_path):
     import subprocess
