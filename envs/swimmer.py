@@ -30,7 +30,8 @@ makes the swimmer swim. The MJX JAX backend (mujoco-mjx 3.x) implements both:
 * the two motor-joint limits (+-100 degrees) go through MJX's Newton solver.
 
 ``tests/test_swimmer.py`` checks all of this against CPU ``mujoco.mj_step`` and
-``gymnasium.make("Swimmer-v5")`` in float64: trajectories agree to ~1e-13, so no
+``gymnasium.make("Swimmer-v5")`` in float64: states agree to ~1e-14 per step and
+~1e-12 after 200 steps, so no
 piece of the physics had to be re-implemented here. What MJX does get wrong
 *silently* is the other fluid model: it ignores ``geom_fluid`` and always uses
 the inertia box, so a geom with ``fluidshape="ellipsoid"`` would give different
@@ -53,6 +54,9 @@ Precision follows JAX: float32 by default, float64 under ``jax_enable_x64``. The
 MJX model is put on the device when the environment is built, in the precision
 active then, and the environment refuses to be traced in the other one (mixing
 a float64 model with float32 data, or the reverse, silently changes precision).
+With JAX 0.10.2, tracing MJX in one precision after the other in the same process
+also needs ``jax.clear_caches()`` in between: a JAX tracing cache misses the x64
+flag and the second trace fails to lower (``func.call op operand type mismatch``).
 """
 
 from __future__ import annotations
@@ -283,11 +287,27 @@ class SwimmerBrax(brax_base.Env):
     ...). ``done`` is always 0: the swimmer never terminates, and episode length is
     left to brax's ``EpisodeWrapper`` (use ``episode_length=1000``) as brax does for
     its own environments. The same key gives the same initial state as
-    ``Swimmer.reset_env``. Constructor arguments are :class:`Swimmer`'s.
+    ``Swimmer.reset_env``. Constructor arguments are :class:`Swimmer`'s; the wrapped
+    :class:`Swimmer` is ``self.swimmer``.
     """
 
-    def __init__(self, **kwargs: Any):
-        self.swimmer = Swimmer(**kwargs)
+    def __init__(
+        self,
+        xml_file: str = DEFAULT_XML,
+        frame_skip: int = 4,
+        forward_reward_weight: float = 1.0,
+        ctrl_cost_weight: float = 1e-4,
+        reset_noise_scale: float = 0.1,
+        exclude_current_positions_from_observation: bool = True,
+    ):
+        self.swimmer = Swimmer(
+            xml_file=xml_file,
+            frame_skip=frame_skip,
+            forward_reward_weight=forward_reward_weight,
+            ctrl_cost_weight=ctrl_cost_weight,
+            reset_noise_scale=reset_noise_scale,
+            exclude_current_positions_from_observation=exclude_current_positions_from_observation,
+        )
 
     def reset(self, rng: jax.Array) -> brax_base.State:
         data = self.swimmer.reset_data(rng)
