@@ -62,7 +62,7 @@ def _one_of(choices):
     def check(v):
         if v in choices:
             return None
-        close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1)
+        close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1, cutoff=0.5)
         hint = f" (did you mean {close[0]!r}?)" if close else ""
         return f"must be one of {', '.join(map(repr, choices))}{hint}"
 
@@ -127,6 +127,8 @@ class Config:
 
     def __post_init__(self):
         errors = [f"{name}={getattr(self, name)!r}: {msg}" for name, msg in _field_errors(self)]
+        if errors:  # the checks across fields below need every field to be of its type
+            raise ConfigError("; ".join(errors))
         if self.batch_size > self.buffer_size:
             errors.append(f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}")
         if self.buffer_size % self.num_envs:
@@ -166,6 +168,11 @@ class Config:
 
 
 def _field_errors(config: Config):
+    """(field, message) for every field of the wrong type or out of range.
+
+    An int given for a float field, or a list for a tuple field, is normalised in place
+    (the dataclass is frozen, hence ``object.__setattr__``), so ``Config(tau=1)`` works.
+    """
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         expected = type(f.default)

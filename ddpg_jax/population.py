@@ -66,6 +66,8 @@ def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "g
                 f"cannot sweep {name!r}: it is a static field (it fixes shapes or code paths); "
                 f"sweepable fields are {', '.join(SWEEPABLE_FIELDS)}"
             )
+        if isinstance(values, np.ndarray):
+            values = values.tolist()
         if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) == 0:
             raise ConfigError(f"sweep[{name!r}] must be a non-empty list of numbers")
         for v in values:
@@ -87,7 +89,7 @@ def make_population(
     tied: Mapping[str, str] | None = None,
 ) -> Population:
     """The population of ``sweep`` combinations times ``seeds`` seeds (see module docstring)."""
-    sweep = dict(sweep or {})
+    sweep = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in (sweep or {}).items()}
     tied = dict(tied or {})
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
