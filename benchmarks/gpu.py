@@ -79,13 +79,19 @@ def main(argv=None):
     parser.add_argument("--json", help="also write the rows to this file")
     args = parser.parse_args(argv)
     pops = [int(x) for x in args.populations.split(",")]
+    if args.part == "rejax":
+        # Leave the GPU to the rejax subprocess: touching jax here would preallocate 75%
+        # of the card's memory in this process (seen: rejax out of memory at 1024 agents).
+        rows = rejax_rows(pops, args.chunk_steps * 2, args.rejax_site, args.rejax_hidden)
+        print_table(rows)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
+        return
     header(f"benchmarks/gpu.py --part {args.part}")
     if args.part == "mountaincar":
         rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
-    elif args.part == "swimmer":
-        rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
     else:
-        rows = rejax_rows(pops, args.chunk_steps * 2, args.rejax_site, args.rejax_hidden)
+        rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
     print_table(rows)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))

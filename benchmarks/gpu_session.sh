@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs benchmark scripts on a GPU machine that has jax but no registry access:
 # installs the carried wheels (.whl/, see benchmarks/RESULTS.md) into /tmp/site first.
+# (.whl_rejax needs rejax, gymnax 0.0.9, distrax, tfp-nightly, dm-tree, gast, decorator, cloudpickle.)
 # Usage: bash benchmarks/gpu_session.sh "python3 benchmarks/x.py ..." ["python3 ..."]
 set -uo pipefail
 if [ -d .whl ]; then
