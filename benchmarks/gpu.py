@@ -9,6 +9,7 @@
     python benchmarks/gpu.py --part mountaincar --populations 1,16,128,1024,4096
     python benchmarks/gpu.py --part swimmer --populations 1,16,128,256
     python benchmarks/gpu.py --part rejax --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
+    python benchmarks/gpu.py --part scaling --populations 4096     # devices x agent-steps/s
 """
 
 from __future__ import annotations
@@ -52,6 +53,40 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
     return rows
 
 
+def scaling_rows(populations, chunk_steps: int):
+    """Agent-steps/s of the sharded trainer on 1, 2, 4, ... of the visible devices, same population."""
+    import time
+
+    from ddpg_jax import make_population, make_train, member_keys
+    from ddpg_jax.sharding import make_mesh, pad_members, shard_trainer
+
+    config = Config(total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=1, learning_starts=0)
+    trainer = make_train(config)
+    counts = sorted({1, *[2**k for k in range(1, 8) if 2**k <= jax.device_count()], jax.device_count()})
+    rows = []
+    for p in populations:
+        pop = make_population(config, seeds=p)
+        base = None
+        for n in counts:
+            mesh = make_mesh(jax.devices()[:n])
+            sharded = shard_trainer(trainer, mesh) if n > 1 else trainer
+            size = -(-p // n) * n
+            keys, hp = pad_members(member_keys(pop.seeds), size), pad_members(pop.hparams, size)
+            state = sharded.init(keys, hp)
+            state, m = sharded.chunk(state, hp)  # compile and warm up
+            jax.block_until_ready(m)
+            t = time.perf_counter()
+            for _ in range(2):
+                state, m = sharded.chunk(state, hp)
+            jax.block_until_ready(m)
+            rate = p * chunk_steps * 2 / (time.perf_counter() - t)
+            base = base or rate
+            rows.append({"population": p, "devices": n, "agent-steps/s": rate, "speed-up": rate / base,
+                         "efficiency": rate / base / n})
+            print(f"# {rows[-1]}", flush=True)
+    return rows
+
+
 def rejax_rows(populations, steps: int, site: str, hidden: str):
     env = dict(os.environ, PYTHONPATH=f"{site}:{os.environ.get('PYTHONPATH', '')}")
     cmd = [sys.executable, str(Path(__file__).parent / "rejax_td3.py"), "--populations", ",".join(map(str, populations)),
@@ -71,7 +106,7 @@ def rejax_rows(populations, steps: int, site: str, hidden: str):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["mountaincar", "swimmer", "rejax"], required=True)
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "rejax", "scaling"], required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
@@ -90,8 +125,10 @@ def main(argv=None):
     header(f"benchmarks/gpu.py --part {args.part}")
     if args.part == "mountaincar":
         rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
-    else:
+    elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
+    else:  # one row per device count: on one GPU, one row
+        rows = scaling_rows(pops, args.chunk_steps)
     print_table(rows)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
