@@ -24,7 +24,6 @@ from _common import header, print_table  # noqa: E402
 from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
 from ddpg_jax import buffer as replay  # noqa: E402
 from ddpg_jax.ddpg import update  # noqa: E402
-from ddpg_jax.networks import Actor, Critic  # noqa: E402
 
 
 def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[float, float]:
@@ -50,9 +49,7 @@ def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: in
     pop = make_population(config, seeds=population)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     agent = state.members.agent
-    space = trainer.env.action_space(trainer.env_params)
-    actor = Actor(config.hidden_sizes, config.activation, action_dim, tuple(map(float, jnp.broadcast_to(space.low, (action_dim,)))), tuple(map(float, jnp.broadcast_to(space.high, (action_dim,)))))
-    critic = Critic(config.hidden_sizes, config.activation)
+    actor, critic = trainer.actor_net, trainer.critic_net
 
     def fill(key):
         k = jax.random.split(key, 4)

@@ -86,6 +86,8 @@ class Trainer(NamedTuple):
     act: Callable  # (actor params, obs) -> deterministic action
     env: Any
     env_params: Any
+    actor_net: Any  # the flax modules, for code that applies the update or the policy itself
+    critic_net: Any
     unjitted: "PopulationFunctions"  # init/chunk/train before jit, for wrappers such as shard_map
 
 
@@ -247,6 +249,8 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         act=jax.jit(act),
         env=env,
         env_params=env_params,
+        actor_net=actor_net,
+        critic_net=critic_net,
         unjitted=PopulationFunctions(init, chunk, train),
     )
 
