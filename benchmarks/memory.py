@@ -1,0 +1,63 @@
+"""Device memory per agent: the training state's bytes, by part, from its shapes.
+
+    python benchmarks/memory.py [--env MountainCarContinuous-v0] [--device-gib 80]
+
+Counts the arrays a member carries from chunk to chunk (replay buffer, the four networks,
+the two Adam states, noise and environment state) with ``jax.eval_shape``: no device
+needed. The population that fits is an upper bound from the state alone; the scan's
+temporaries (one minibatch's activations and gradients per member) and the per-chunk
+episode log come on top, so leave headroom.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import print_table  # noqa: E402
+
+from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
+
+
+def nbytes(tree) -> int:
+    return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:.2f} MiB" if n >= 2**20 else f"{n / 2**10:.1f} KiB"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", default="MountainCarContinuous-v0,Swimmer-v5")
+    parser.add_argument("--device-gib", type=float, default=80.0)
+    args = parser.parse_args(argv)
+    rows = []
+    for env in args.envs.split(","):
+        config = Config(env=env)
+        trainer = make_train(config)
+        pop = make_population(config, seeds=1)
+        state = jax.eval_shape(trainer.init, member_keys(pop.seeds), pop.hparams).members
+        agent = state.agent
+        parts = {
+            "buffer": nbytes(state.buffer),
+            "params (4 nets)": nbytes((agent.actor, agent.critic, agent.target_actor, agent.target_critic)),
+            "Adam states": nbytes((agent.actor_opt, agent.critic_opt)),
+            "env + noise": nbytes((state.env_state, state.noise, state.obs)),
+        }
+        total = nbytes(state)
+        log = config.chunk_iterations * config.num_envs * (4 + 4 + 1 + 1)  # the chunk's episode log
+        rows.append({"env": env, **{k: _size(v) for k, v in parts.items()},
+                     "per member": f"{total / 2**20:.2f} MiB", "chunk log": f"{log / 2**10:.0f} KiB",
+                     f"members in {args.device_gib:g} GiB (state only)": int(args.device_gib * 2**30 // (total + log))})
+    print(f"# Table I config (buffer {Config().buffer_size}, hidden {Config().hidden_sizes}), float32")
+    print_table(rows)
+
+
+if __name__ == "__main__":
+    main()
