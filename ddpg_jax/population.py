@@ -20,7 +20,7 @@ from typing import Mapping, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.config import FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, HParams, check_field_name
+from ddpg_jax.config import SWEEPABLE_FIELDS, Config, ConfigError, HParams, check_field_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,7 +127,3 @@ def make_population(
         combinations=combos,
         swept=names,
     )
-
-
-def field_type(name: str):
-    return type(FIELDS[name].default)

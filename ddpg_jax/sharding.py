@@ -18,7 +18,7 @@ import os
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, PartitionSpec as P
 
 from ddpg_jax.train import Trainer, TrainState
 
@@ -58,10 +58,6 @@ def pad_members(tree, size: int):
         return jax.numpy.concatenate([x, jax.numpy.repeat(x[-1:], extra, axis=0)], axis=0)
 
     return jax.tree.map(pad, tree)
-
-
-def member_sharding(mesh: Mesh) -> NamedSharding:
-    return NamedSharding(mesh, P(AXIS))
 
 
 def shard_trainer(trainer: Trainer, mesh: Mesh) -> Trainer:
