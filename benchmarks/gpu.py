@@ -33,7 +33,7 @@ from ddpg_jax import Config  # noqa: E402
 
 
 def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
-    config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=1, learning_starts=0)
+    config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
     env, params = envs.make(env_name)
     obs_dim = env.observation_space(params).shape[0]
     action_dim = env.action_space(params).shape[0]
@@ -60,7 +60,7 @@ def scaling_rows(populations, chunk_steps: int):
     from ddpg_jax import make_population, make_train, member_keys
     from ddpg_jax.sharding import make_mesh, pad_members, shard_trainer
 
-    config = Config(total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=1, learning_starts=0)
+    config = Config(total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
     trainer = make_train(config)
     counts = sorted({1, *[2**k for k in range(1, 8) if 2**k <= jax.device_count()], jax.device_count()})
     rows = []

@@ -98,7 +98,7 @@ class Config:
     random_steps: int = _static(0, "environment steps of uniformly random actions at the start (warm-up)", _non_negative)
     updates_per_step: int = _static(1, "gradient updates per vectorised environment step", _positive)
     eval_every: int = _static(5_000, "environment steps between deterministic evaluations; also the progress/checkpoint chunk", _positive)
-    eval_episodes: int = _static(5, "deterministic (noise-free) episodes per evaluation", _positive)
+    eval_episodes: int = _static(5, "deterministic (noise-free) episodes per evaluation; 0 skips the in-JAX evaluation (benchmarks)", _non_negative)
 
     # ---- networks and replay (static) ----
     hidden_sizes: tuple = _static((256, 256), "hidden layer widths of both actor and critic", _hidden)

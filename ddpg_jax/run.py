@@ -201,6 +201,8 @@ def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None
         config = spec.config.replace(**changes) if changes else spec.config
     except ConfigError as e:
         raise UsageError(f"invalid config: {e}") from None
+    if config.eval_episodes == 0:  # allowed in Config for benchmarks; a run's summary is built from evaluations
+        raise UsageError("eval_episodes=0 skips evaluation, which a run's summary and plots need; use eval_episodes >= 1")
     return dataclasses.replace(spec, config=config, seeds=spec.seeds if seeds is None else seeds)
 
 

@@ -231,7 +231,11 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
 
         iterations = state.iteration + jnp.arange(config.chunk_iterations, dtype=jnp.int32)
         members, (log, losses) = jax.lax.scan(body, state.members, iterations)
-        members, evaluation = jax.vmap(evaluate_member)(members)
+        if config.eval_episodes:
+            members, evaluation = jax.vmap(evaluate_member)(members)
+        else:  # no evaluation: empty [P, 0] results keep the metrics' structure
+            empty = jnp.zeros((hparams.gamma.shape[0], 0))
+            evaluation = EvalResult(empty.astype(jnp.float32), empty.astype(jnp.int32), empty.astype(bool))
         log = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), log)  # [T, P, E] -> [P, T, E]
         losses = jax.tree.map(lambda x: jnp.nanmean(x, axis=0) if x.shape[0] else x, losses)
         new_state = TrainState(members=members, iteration=state.iteration + config.chunk_iterations)

@@ -57,6 +57,7 @@ BAD_SETS = [
     (["--set", "total_steps=-3000"], "total_steps=-3000: must be > 0"),
     (["--set", "env=MountainCar"], "did you mean 'MountainCarContinuous-v0'"),
     (["--set", "noise=brownian"], "must be one of 'ou'"),
+    (["--set", "eval_episodes=0"], "eval_episodes=0 skips evaluation"),
     (["--set", "env=gymnax:NoSuchEnv-v0"], "cannot build environment 'gymnax:NoSuchEnv-v0'"),
     (["--set", "hidden_sizes=64,x"], "hidden_sizes takes comma-separated integers"),
     (["--set", "ou_max_sigma=0.9"], "the sweep sets ou_max_sigma"),

@@ -1,0 +1,130 @@
+"""Run the report's experiments (and the results issue's best configs) in one command.
+
+Every experiment is its own ``python -m ddpg_jax.run`` process, so runs whose arms
+differ in a static field (noise process, activation) are separate compiles. Several run
+at once on one accelerator (``--parallel``): each small population leaves the device
+idle between its steps, so side-by-side processes fill it. Each process gets an equal
+share of device memory. A run that passes ``--time-limit`` is interrupted with SIGINT,
+which leaves a checkpoint: ``--resume`` continues it later (this script skips finished
+runs and resumes interrupted ones when run again with the same ``--out``).
+
+Each finished run is then evaluated on the Gymnasium reference (``python -m
+ddpg_jax.evaluate``), and the two-run comparisons (Fig. 7, Fig. 12) are drawn.
+
+    python experiments/run_all.py --out runs/report                       # everything
+    python experiments/run_all.py --out runs/report --only table1_fig9,fig8_theta --parallel 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).parent
+
+# name -> (config file, extra command-line arguments)
+EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
+    "table1_fig9": ("table1_fig9.py", []),
+    "fig7_ou": ("fig7_exploration.py", []),
+    "fig7_epsilon": ("fig7_exploration.py", ["--set", "noise=epsilon"]),
+    "fig8_theta": ("fig8_theta.py", []),
+    "fig10_swimmer_theta_sigma": ("fig10_swimmer_theta_sigma.py", []),
+    "fig11_swimmer": ("fig11_swimmer.py", []),
+    "fig12_relu": ("fig12_activation.py", []),
+    "fig12_leaky": ("fig12_activation.py", ["--set", "activation=leaky_relu"]),
+    "mountain_car_best": ("mountain_car_best.py", []),
+    "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "5"]),  # its 1M-transition buffers are large
+}
+
+# figure name -> (runs, labels, title)
+COMPARISONS = {
+    "fig7": (["fig7_ou", "fig7_epsilon"], "OU,epsilon-random", "MountainCar: OU vs epsilon-random exploration"),
+    "fig12": (["fig12_relu", "fig12_leaky"], "ReLU,LeakyReLU", "Swimmer: ReLU vs LeakyReLU"),
+}
+
+
+def status(run_dir: Path) -> str:
+    """'done', 'interrupted' (a checkpoint to resume from) or 'new'."""
+    if (run_dir / "summary.csv").is_file():
+        return "done"
+    if (run_dir / "config.json").is_file():
+        return "interrupted"
+    return "new"
+
+
+def command(name: str, out: Path) -> list[str]:
+    file, extra = EXPERIMENTS[name]
+    run_dir = out / name
+    if status(run_dir) == "interrupted":
+        return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet"]
+    return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra]
+
+
+def run_experiments(names: list[str], out: Path, parallel: int, time_limit: float | None) -> dict[str, int]:
+    """Run ``names`` at most ``parallel`` at a time; returns each one's exit status."""
+    env = dict(os.environ)
+    env.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / parallel:.3f}")
+    pending, running, codes = list(names), {}, {}
+    while pending or running:
+        while pending and len(running) < parallel:
+            name = pending.pop(0)
+            log = open(out / f"{name}.log", "a")
+            proc = subprocess.Popen(command(name, out), stdout=log, stderr=subprocess.STDOUT, env=env)
+            running[name] = (proc, time.monotonic(), log)
+            print(f"[start] {name}", flush=True)
+        time.sleep(1.0)
+        for name, (proc, start, log) in list(running.items()):
+            elapsed = time.monotonic() - start
+            if proc.poll() is None:
+                if time_limit and elapsed > time_limit and not getattr(proc, "interrupted", False):
+                    proc.send_signal(signal.SIGINT)  # the run writes a checkpoint and exits 130
+                    proc.interrupted = True
+                continue
+            log.close()
+            codes[name] = proc.returncode
+            print(f"[exit {proc.returncode}] {name} after {elapsed:.0f} s", flush=True)
+            del running[name]
+    return codes
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", required=True, type=Path, help="one run directory per experiment goes here")
+    parser.add_argument("--only", help=f"comma-separated subset of: {','.join(EXPERIMENTS)}")
+    parser.add_argument("--parallel", type=int, default=1, help="experiments at once on the device (default 1)")
+    parser.add_argument("--time-limit", type=float, help="seconds per run before it is interrupted (resumable)")
+    parser.add_argument("--episodes", type=int, default=10, help="Gymnasium evaluation episodes per member")
+    args = parser.parse_args(argv)
+    names = args.only.split(",") if args.only else list(EXPERIMENTS)
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown or args.parallel < 1:
+        parser.error(f"unknown experiment {unknown[0]!r}" if unknown else "--parallel must be >= 1")
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    todo = [n for n in names if status(args.out / n) != "done"]
+    codes = run_experiments(todo, args.out, args.parallel, args.time_limit)
+    evaluations = [  # on the CPU (Gymnasium), all at once
+        subprocess.Popen([sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes)],
+                         stdout=open(args.out / f"{name}.eval.log", "w"), stderr=subprocess.STDOUT)
+        for name in names
+        if status(args.out / name) == "done" and not (args.out / name / "gymnasium_summary.md").is_file()
+    ]
+    for proc in evaluations:
+        proc.wait()
+    for figure, (runs, labels, title) in COMPARISONS.items():
+        if all(status(args.out / r) == "done" for r in runs):
+            subprocess.run([sys.executable, str(HERE / "compare.py"), *[str(args.out / r) for r in runs],
+                            "--labels", labels, "--title", title, "--out", str(args.out / f"{figure}.png")])
+    print("\n| experiment | status | exit |\n| --- | --- | --- |")
+    for name in names:
+        print(f"| {name} | {status(args.out / name)} | {codes.get(name, '-')} |")
+    return 0 if all(status(args.out / n) == "done" for n in names) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
