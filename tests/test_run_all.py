@@ -1,0 +1,60 @@
+"""experiments/run_all.py: runs experiments side by side, resumes interrupted ones, evaluates on Gymnasium."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("run_all", ROOT / "experiments" / "run_all.py")
+run_all = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(run_all)
+
+TINY = """
+from ddpg_jax import Config
+config = Config(total_steps=600, eval_every=300, eval_episodes=1, hidden_sizes=(16, 16), batch_size=32,
+                buffer_size=1_000, learning_starts=64, max_episode_steps=100)
+seeds = 2
+"""
+
+
+def test_every_experiment_file_exists():
+    for name, (file, _) in run_all.EXPERIMENTS.items():
+        assert (ROOT / "experiments" / file).is_file(), name
+    for runs, _, _ in run_all.COMPARISONS.values():
+        assert set(runs) <= set(run_all.EXPERIMENTS)
+
+
+def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):
+    monkeypatch.setitem(run_all.EXPERIMENTS, "x", ("x.py", ["--set", "tau=0.5"]))
+    (tmp_path / "x").mkdir()
+    assert run_all.status(tmp_path / "x") == "new"
+    assert "--set" in run_all.command("x", tmp_path)
+    (tmp_path / "x" / "config.json").write_text("{}")
+    assert run_all.status(tmp_path / "x") == "interrupted"
+    assert run_all.command("x", tmp_path)[-3:] == ["--resume", str(tmp_path / "x"), "--quiet"]
+
+
+def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
+    (tmp_path / "tiny.py").write_text(TINY)
+    monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), []),
+                                                 "b": (str(tmp_path / "tiny.py"), ["--set", "tau=0.05"])})
+    monkeypatch.setattr(run_all, "COMPARISONS", {"ab": (["a", "b"], "A,B", "tiny")})
+    out = tmp_path / "report"
+    assert run_all.main(["--out", str(out), "--parallel", "2", "--episodes", "1"]) == 0
+    for name, tau in [("a", 0.01), ("b", 0.05)]:
+        assert run_all.status(out / name) == "done"
+        assert json.loads((out / name / "config.json").read_text())["config"]["tau"] == pytest.approx(tau)
+        assert "Gymnasium" in (out / name / "gymnasium_summary.md").read_text()
+    assert (out / "ab.png").stat().st_size > 0
+    # a second call finds everything done and runs nothing
+    before = (out / "a" / "summary.csv").stat().st_mtime_ns
+    assert run_all.main(["--out", str(out), "--episodes", "1"]) == 0
+    assert (out / "a" / "summary.csv").stat().st_mtime_ns == before
+
+
+def test_unknown_experiment_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        run_all.main(["--out", str(tmp_path), "--only", "fig99"])
+    assert e.value.code == 2 and "unknown experiment 'fig99'" in capsys.readouterr().err
