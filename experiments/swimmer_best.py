@@ -5,7 +5,7 @@ Swimmer rewards forward velocity over 1000 steps; with gamma 0.99 a policy sees 
 Spinning Up and Tianshou report about 140). rl-baselines3-zoo's TD3 reaches about 359
 with gamma 0.9999, a 1M replay buffer, batch 256, Adam 1e-3 and Gaussian noise of 0.1.
 This is DDPG (one critic, no target smoothing, no policy delay) with those settings,
-sweeping the discount and the actor's learning rate over 8 seeds each.
+sweeping the discount (0.99, 0.999, 0.9999) and the actor's learning rate over 8 seeds each.
 
 Each agent collects its 1M environment steps from 16 Swimmers at once and takes 8
 updates per vectorised step (500k updates in all), which keeps the scan 62.5k steps long.
@@ -34,6 +34,6 @@ config = Config(
     eval_every=50_000,
     eval_episodes=3,
 )
-sweep = {"gamma": [0.999, 0.9999], "actor_lr": [3e-4, 1e-3]}
+sweep = {"gamma": [0.99, 0.999, 0.9999], "actor_lr": [3e-4, 1e-3]}
 seeds = 8
 name = "swimmer_best"
