@@ -37,6 +37,7 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     "fig11_swimmer": ("fig11_swimmer.py", []),
     "fig12_relu": ("fig12_activation.py", []),
     "fig12_leaky": ("fig12_activation.py", ["--set", "activation=leaky_relu"]),
+    "mountain_car_noise_sweep": ("mountain_car_noise_sweep.py", []),
     "mountain_car_best": ("mountain_car_best.py", []),
     "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "5"]),  # its 1M-transition buffers are large
 }
