@@ -1,9 +1,9 @@
 """MountainCarContinuous solved by nearly every seed within 50k steps.
 
-The report's Table I with two changes: 64x64 networks instead of 256x256, and OU sigma
-0.5 instead of 0.3 (theta 0.25 and mu 0.1 kept). A sweep of theta (0.15, 0.25) x sigma
-(0.3, 0.5, 0.8) over 8 seeds at these settings found 5 of 6 cells solving every seed; this
-is one of the two best, run over 64 seeds.
+The report's Table I (OU mu 0.1, theta 0.25, sigma 0.3; gamma 0.99; tau 1e-2; batch 128;
+replay 50000; Adam 1e-4 / 1e-3) with one change: 64x64 networks instead of 256x256, for
+50k steps. Found with ``mountain_car_noise_sweep.py`` (8 seeds per cell: 5 of 6 cells
+solved every seed); this cell and sigma 0.5 were then each run over 64 seeds.
 
     python -m ddpg_jax.run experiments/mountain_car_best.py
     python -m ddpg_jax.evaluate runs/mountain_car_best     # the published numbers: Gymnasium
@@ -12,6 +12,6 @@ is one of the two best, run over 64 seeds.
 from ddpg_jax import Config
 
 config = Config(env="MountainCarContinuous-v0", total_steps=50_000, eval_every=5_000, eval_episodes=3,
-                hidden_sizes=(64, 64), ou_theta=0.25, ou_max_sigma=0.5, ou_min_sigma=0.5)
+                hidden_sizes=(64, 64))
 seeds = 64
 name = "mountain_car_best"
