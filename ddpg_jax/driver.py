@@ -54,7 +54,8 @@ class RunResult:
 
     ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
     columns (see ``TABLES``); ``params`` maps ``PARAM_FIELDS`` to param trees with a
-    leading member axis, in population order. ``timings`` are wall-clock seconds of
+    leading member axis, in population order, plus ``best_actor`` (each member's actor at its best
+    in-JAX evaluation). ``timings`` are wall-clock seconds of
     this call: ``chunks`` (device work, the first chunk's compile included),
     ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
     and ``agent_steps_trained`` by this call (less than the run's after a resume).
@@ -169,9 +170,13 @@ def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, flo
 
 
 def final_params(state) -> dict:
-    """The four networks of every member of a slice's state, as host arrays."""
-    agent = to_host(state.members.agent)
-    return {name: jax.tree.map(lambda x: np.array(x), getattr(agent, name)) for name in PARAM_FIELDS}
+    """The four final networks and the best-evaluation actor of every member of a slice, as host arrays."""
+    return {name: jax.tree.map(np.array, to_host(tree)) for name, tree in _param_trees(state).items()}
+
+
+def _param_trees(state) -> dict:
+    agent = state.members.agent
+    return {**{name: getattr(agent, name) for name in PARAM_FIELDS}, "best_actor": state.members.best_actor}
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -313,7 +318,7 @@ def run_population(
     fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_chunk))
     first = population.select(slices[0][0])
     state_template = jax.eval_shape(trainer.init, member_keys(first.seeds), first.hparams)
-    params_template = {name: getattr(state_template.members.agent, name) for name in PARAM_FIELDS}
+    params_template = _param_trees(state_template)
 
     position = None
     if checkpoint_dir is not None:

@@ -5,10 +5,11 @@ runs ``--episodes`` episodes in Gymnasium's own ``MountainCarContinuous-v0`` or
 ``Swimmer-v5`` (CPU MuJoCo), seeded, and the mean return per combination is reported
 with a 95% bootstrap CI over seeds beside the in-JAX evaluation of the same run.
 
-    python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0]
+    python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0] [--policy final|best]
 
 Writes ``RUN_DIR/gymnasium_eval.csv`` (one row per member and episode) and
-``RUN_DIR/gymnasium_summary.md``.
+``RUN_DIR/gymnasium_summary.md``; with ``--policy best``, ``gymnasium_eval_best.csv`` and
+``gymnasium_summary_best.md``.
 """
 
 from __future__ import annotations
@@ -70,14 +71,30 @@ def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dic
     return {"return": returns.reshape(shape), "length": lengths.reshape(shape), "terminated": terminated.reshape(shape)}
 
 
-def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0) -> pd.DataFrame:
-    """Gymnasium returns of a finished run's members, one row per member and episode."""
+POLICIES = {"final": "actor", "best": "best_actor"}  # --policy -> the saved network
+
+
+def load_actor(run_dir: str | Path, policy: str = "final"):
+    """Every member's saved actor: the final one, or the one of its best in-JAX evaluation."""
     from ddpg_jax.checkpoint import load_params
+
+    if policy not in POLICIES:
+        raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+    return load_params(run_dir)[POLICIES[policy]]
+
+
+def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,
+                 policy: str = "final") -> pd.DataFrame:
+    """Gymnasium returns of a finished run's members, one row per member and episode.
+
+    ``policy`` is ``"final"`` (the actor at the end of training) or ``"best"`` (each
+    member's actor at its best in-JAX evaluation; chosen on the JAX environment, then
+    measured here on fresh Gymnasium episodes)."""
     from ddpg_jax.run import read_run_dir
 
     spec, _ = read_run_dir(run_dir)
     population = spec.population()
-    actor = load_params(run_dir)["actor"]
+    actor = load_actor(run_dir, policy)
     ids = np.arange(population.size) if members is None else np.asarray(members)
     bad = ids[(ids < 0) | (ids >= population.size)]
     if bad.size:
@@ -93,17 +110,20 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     return pd.DataFrame(rows)
 
 
-def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None) -> pd.DataFrame:
-    """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX final eval."""
+def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, policy: str = "final") -> pd.DataFrame:
+    """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX eval
+    of the same policy (the last evaluation for ``final``, each member's best for ``best``)."""
     from ddpg_jax import outputs
 
     per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
     eval_path = Path(run_dir) / "eval.csv"
     jax_final = None
     if eval_path.is_file():
-        ev = pd.read_csv(eval_path)
-        last = ev[ev["step"] == ev["step"].max()]
-        jax_final = last.groupby("member")["return"].mean()
+        per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
+        if policy == "best":
+            jax_final = per_eval.groupby("member").max()
+        else:
+            jax_final = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
     rows = []
     for combo, group in per_member.groupby("combination"):
         mean, lo, hi = outputs.bootstrap_mean_ci(group["return"].to_numpy())
@@ -112,7 +132,7 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
         if threshold is not None:
             row["solved"] = float(np.mean(group["return"] >= threshold))
         if jax_final is not None:
-            row["in-JAX final eval"] = float(jax_final.loc[group["member"]].mean())
+            row[f"in-JAX {policy} eval"] = float(jax_final.loc[group["member"]].mean())
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -124,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=10, help="Gymnasium episodes per member (default 10)")
     parser.add_argument("--member", type=int, action="append", help="evaluate only this member (repeatable)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
+    parser.add_argument("--policy", choices=list(POLICIES), default="final",
+                        help="final: the actor at the end of training (default); best: each member's actor at its best in-JAX evaluation")
     args = parser.parse_args(argv)
     from ddpg_jax.run import UsageError, read_run_dir
 
@@ -131,16 +153,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.episodes < 1:
             raise ValueError("--episodes must be >= 1")
         spec, _ = read_run_dir(args.run_dir)
-        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed)
+        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed, args.policy)
     except (UsageError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    df.to_csv(Path(args.run_dir) / "gymnasium_eval.csv", index=False)
-    summary = summarise(df, args.run_dir, spec.threshold)
-    text = f"# Gymnasium {GYMNASIUM_IDS[spec.config.env]} evaluation of {args.run_dir}\n\n"
+    suffix = "" if args.policy == "final" else f"_{args.policy}"
+    df.to_csv(Path(args.run_dir) / f"gymnasium_eval{suffix}.csv", index=False)
+    summary = summarise(df, args.run_dir, spec.threshold, args.policy)
+    text = f"# Gymnasium {GYMNASIUM_IDS[spec.config.env]} evaluation of {args.run_dir} ({args.policy} policy)\n\n"
     text += f"{args.episodes} episodes per member, deterministic actor, resets seeded from {args.seed}.\n\n"
     text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
-    (Path(args.run_dir) / "gymnasium_summary.md").write_text(text + "\n")
+    (Path(args.run_dir) / f"gymnasium_summary{suffix}.md").write_text(text + "\n")
     print(text)
     return 0
 

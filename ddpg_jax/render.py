@@ -1,6 +1,6 @@
 """Videos of a trained policy: a drawn car and hill for MountainCar, MuJoCo's renderer for the Swimmer.
 
-    python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S]
+    python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S] [--policy final|best]
 
 The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested). The
 Swimmer is drawn by ``mujoco.Renderer`` through whichever OpenGL backend works:
@@ -113,9 +113,12 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 30) -
     return path
 
 
-def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int = 0, every: int = 2):
-    """Render member ``member`` of a finished run to ``out`` (default RUN_DIR/member_K.gif)."""
-    from ddpg_jax.checkpoint import load_params
+def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int = 0, every: int = 2,
+                  policy: str = "final"):
+    """Render member ``member`` of a finished run to ``out`` (default RUN_DIR/member_K.gif).
+
+    ``policy``: ``"final"`` or ``"best"`` (the actor of the member's best in-JAX evaluation)."""
+    from ddpg_jax.evaluate import load_actor
     from ddpg_jax.run import read_run_dir
     from ddpg_jax.train import make_train
 
@@ -124,7 +127,7 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
     if not 0 <= member < size:
         raise ValueError(f"member {member} does not exist (the run has members 0..{size - 1})")
     trainer = make_train(spec.config)
-    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_params(run_dir)["actor"])
+    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, policy))
     states, total = rollout(trainer, actor, steps, seed)
     states = states[::every]
     if spec.config.env == "MountainCarContinuous-v0":
@@ -147,13 +150,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000, help="at most this many steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
     parser.add_argument("--every", type=int, default=2, help="draw every n-th step (default 2)")
+    parser.add_argument("--policy", choices=["final", "best"], default="final",
+                        help="final: the actor at the end of training (default); best: the actor of the best in-JAX evaluation")
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", default_gl_backend())
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
     from ddpg_jax.run import UsageError
 
     try:
-        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every)
+        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every, args.policy)
     except (UsageError, ValueError, FileNotFoundError, RuntimeError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -46,6 +46,10 @@ class MemberState(NamedTuple):
     episode_return: jax.Array  # [num_envs] return of the running episode so far
     episode_length: jax.Array  # [num_envs]
     key: jax.Array
+    # The actor at its best in-JAX evaluation so far (mean over eval_episodes), kept
+    # because DDPG can lose a solved policy later in training (the report's Fig. 9).
+    best_actor: Any
+    best_eval_return: jax.Array  # () -inf before the first evaluation
 
 
 class TrainState(NamedTuple):
@@ -130,8 +134,9 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
     def init_member(key: jax.Array, hp: HParams) -> MemberState:
         key, k_agent, k_env, k_noise = jax.random.split(key, 4)
         obs, env_state = reset_envs(k_env)
+        agent = init_agent(k_agent, actor_net, critic_net, obs_dim, action_dim, hp)
         return MemberState(
-            agent=init_agent(k_agent, actor_net, critic_net, obs_dim, action_dim, hp),
+            agent=agent,
             buffer=replay.init(config.buffer_size, obs_dim, action_dim),
             noise=jax.vmap(noise.init, in_axes=(0, None))(jax.random.split(k_noise, n_envs), hp),
             env_state=env_state,
@@ -139,6 +144,8 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             episode_return=jnp.zeros((n_envs,), jnp.float32),
             episode_length=jnp.zeros((n_envs,), jnp.int32),
             key=key,
+            best_actor=agent.actor,
+            best_eval_return=jnp.float32(-jnp.inf),
         )
 
     def learn(agent: AgentState, buffer: replay.BufferState, key: jax.Array, hp: HParams):
@@ -186,7 +193,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         ready = steps_before + n_envs >= max(config.learning_starts, 1)
         agent, metrics = jax.lax.cond(ready, learn, skip_learning, m.agent, buffer, k_learn, hp)
 
-        m = MemberState(
+        m = m._replace(
             agent=agent,
             buffer=buffer,
             noise=noise_state,
@@ -219,7 +226,14 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         n = config.eval_episodes
         init = (obs, env_state, jnp.zeros(n), jnp.zeros(n, jnp.int32), jnp.ones(n, bool), jnp.zeros(n, bool))
         (_, _, ret, length, _, terminated), _ = jax.lax.scan(body, init, jax.random.split(k_steps, episode_steps))
-        return m._replace(key=key), EvalResult(ret.astype(jnp.float32), length, terminated)
+        mean_return = ret.mean().astype(jnp.float32)
+        improved = mean_return > m.best_eval_return  # strict: the earliest of equal evaluations stays
+        m = m._replace(
+            key=key,
+            best_actor=jax.tree.map(lambda new, old: jnp.where(improved, new, old), m.agent.actor, m.best_actor),
+            best_eval_return=jnp.maximum(mean_return, m.best_eval_return),
+        )
+        return m, EvalResult(ret.astype(jnp.float32), length, terminated)
 
     # ------------------------------------------------------------------ population
     def init(keys: jax.Array, hparams: HParams) -> TrainState:

@@ -172,7 +172,7 @@ def test_run_directory_layout(finished_run):
     assert summary.loc[0, "final_eval_return"] == pytest.approx(final.loc[[0, 1]].mean(), rel=1e-6)
 
     params = checkpoint.load_params(finished_run)
-    assert set(params) == {"actor", "critic", "target_actor", "target_critic"}
+    assert set(params) == {"actor", "critic", "target_actor", "target_critic", "best_actor"}
     assert all(leaf.shape[0] == 8 for leaf in jax.tree.leaves(params))
 
 

@@ -61,6 +61,19 @@ def test_evaluate_cli_writes_tables_and_summary(run_dir, capsys):
     assert "member 9 does not exist" in capsys.readouterr().err
 
 
+def test_evaluate_best_policy(run_dir):
+    """--policy best evaluates each member's best-evaluation actor, beside its in-JAX best eval."""
+    assert evaluate.main([str(run_dir), "--episodes", "1", "--policy", "best"]) == 0
+    df = pd.read_csv(run_dir / "gymnasium_eval_best.csv")
+    assert len(df) == 4
+    best = evaluate.summarise(df, run_dir, 90.0, "best")["in-JAX best eval"]
+    final = evaluate.summarise(df, run_dir, 90.0, "final")["in-JAX final eval"]
+    assert np.all(best.to_numpy() >= final.to_numpy())
+    assert "in-JAX best eval" in (run_dir / "gymnasium_summary_best.md").read_text()
+    params = load_params(run_dir)
+    assert jax.tree.structure(params["best_actor"]) == jax.tree.structure(params["actor"])
+
+
 def test_render_mountain_car_gif(run_dir, tmp_path):
     from PIL import Image
 

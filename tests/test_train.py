@@ -143,3 +143,25 @@ def test_pendulum_improves_clearly():
     # Random/untrained policies score about -1200 to -1500; swinging up and balancing, about -150 to -400.
     assert np.all(last > -600), (first, last)
     assert last.mean() > first + 400, (first, last)
+
+
+def test_best_actor_is_the_actor_of_the_best_evaluation():
+    """Each member keeps the actor of its best mean evaluation (the earliest of equal ones)."""
+    cfg = TINY.replace(total_steps=2_000, eval_every=400)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, seeds=4)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    assert np.all(np.asarray(state.members.best_eval_return) == -np.inf)
+    actors, means = [], []
+    for _ in range(cfg.num_chunks):
+        state, m = trainer.chunk(state, pop.hparams)
+        actors.append(jax.device_get(state.members.agent.actor))
+        means.append(np.asarray(m.evaluation.episode_return).mean(axis=1))
+    means = np.stack(means)  # [chunks, P]
+    best = means.argmax(axis=0)
+    assert np.any(best != cfg.num_chunks - 1), "no member's best came before its last evaluation; pick other seeds"
+    np.testing.assert_allclose(np.asarray(state.members.best_eval_return), means.max(axis=0), rtol=1e-6)
+    kept = jax.device_get(state.members.best_actor)
+    for p in range(pop.size):
+        want = jax.tree.map(lambda x: x[p], actors[best[p]])
+        jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[p], b), kept, want)
