@@ -11,7 +11,8 @@ Two formats for two readers:
   same directory, fsync, ``os.replace``, fsync of the directory): a crash or a
   Ctrl-C in the middle of a write leaves the previous checkpoint untouched and at
   worst a stale ``.tmp`` file, which is ignored and later removed.
-* ``params/`` holds the final actor and critic (online and target) of every member
+* ``params/`` holds the final actor and critic (online and target) and the best-evaluation
+  actor (``best_actor``) of every member
   with a leading member axis, written with orbax so that any JAX code can read it;
   :func:`load_params` reads it back as numpy.
 

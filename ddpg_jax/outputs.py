@@ -9,7 +9,7 @@ Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
     summary.csv/.md     one row per combination (the .md is what the terminal shows)
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps
-    params/             final networks of every member (orbax; see checkpoint.load_params)
+    params/             final networks and best-evaluation actor of every member (orbax; see checkpoint.load_params)
     timings.json        wall-clock seconds of training, compile, checkpoints, progress
     checkpoint.npz      only while a run is unfinished: its resume point
 
