@@ -80,7 +80,10 @@ def load_actor(run_dir: str | Path, policy: str = "final"):
 
     if policy not in POLICIES:
         raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {policy!r}")
-    return load_params(run_dir)[POLICIES[policy]]
+    params = load_params(run_dir)
+    if POLICIES[policy] not in params:
+        raise ValueError(f"{run_dir} has no {POLICIES[policy]!r} in its params (trained by an older version); use --policy final")
+    return params[POLICIES[policy]]
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,
