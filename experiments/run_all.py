@@ -1,4 +1,4 @@
-"""Run the report's experiments (and the results issue's best configs) in one command.
+"""Run the report's experiments (and the best configs beyond it) in one command.
 
 Every experiment is its own ``python -m ddpg_jax.run`` process, so runs whose arms
 differ in a static field (noise process, activation) are separate compiles. Several run
