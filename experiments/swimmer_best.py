@@ -34,7 +34,7 @@ config = Config(
     actor_lr=1e-3,
     critic_lr=1e-3,
     tau=5e-3,
-    gamma=0.9999,
+    gamma=0.999,  # the sweep below sets it; 0.999 swam on the CPU (experiments/README.md)
     eval_every=50_000,
     eval_episodes=3,
 )
