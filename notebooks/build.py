@@ -236,6 +236,8 @@ NOTEBOOKS = {"01_quickstart.ipynb": quickstart, "02_sweep_theta_sigma.ipynb": sw
 
 def build(name: str):
     nb = new_notebook(cells=NOTEBOOKS[name]())
+    for i, cell in enumerate(nb.cells):  # stable ids: rebuilding an unchanged notebook changes nothing
+        cell.id = f"cell-{i}"
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.metadata["accelerator"] = "GPU"
     return nb
