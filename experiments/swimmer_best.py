@@ -7,9 +7,9 @@ with gamma 0.9999, a 1M replay buffer, batch 256, Adam 1e-3 and Gaussian noise o
 This is DDPG (one critic, no target smoothing, no policy delay) with those settings,
 sweeping the discount (0.99, 0.999, 0.9999) and the actor's learning rate over 8 seeds each.
 
-On the CPU, one seed of these settings with 64x64 networks reached 305 on Gymnasium
-Swimmer-v5 with gamma 0.999 and 30 with gamma 0.9999, whose single critic overestimated Q
-about twentyfold (experiments/README.md).
+On the CPU, with 64x64 networks, one of two seeds reached 305 on Gymnasium Swimmer-v5
+with gamma 0.999 (the other stayed near 0); one seed with gamma 0.9999 reached 30, its
+single critic overestimating Q about twentyfold (experiments/README.md).
 
 Each agent collects its 1M environment steps from 16 Swimmers at once and takes 8
 updates per vectorised step (500k updates in all), which keeps the scan 62.5k steps long.
