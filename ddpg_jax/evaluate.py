@@ -120,13 +120,13 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
 
     per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
     eval_path = Path(run_dir) / "eval.csv"
-    jax_final = None
+    jax_eval = None
     if eval_path.is_file():
         per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
         if policy == "best":
-            jax_final = per_eval.groupby("member").max()
+            jax_eval = per_eval.groupby("member").max()
         else:
-            jax_final = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
+            jax_eval = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
     rows = []
     for combo, group in per_member.groupby("combination"):
         mean, lo, hi = outputs.bootstrap_mean_ci(group["return"].to_numpy())
@@ -134,8 +134,8 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
                "gymnasium median": float(np.median(group["return"]))}
         if threshold is not None:
             row["solved"] = float(np.mean(group["return"] >= threshold))
-        if jax_final is not None:
-            row[f"in-JAX {policy} eval"] = float(jax_final.loc[group["member"]].mean())
+        if jax_eval is not None:
+            row[f"in-JAX {policy} eval"] = float(jax_eval.loc[group["member"]].mean())
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -66,8 +66,6 @@ def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "g
                 f"cannot sweep {name!r}: it is a static field (it fixes shapes or code paths); "
                 f"sweepable fields are {', '.join(SWEEPABLE_FIELDS)}"
             )
-        if isinstance(values, np.ndarray):
-            values = values.tolist()
         if isinstance(values, (str, bytes)) or not isinstance(values, Sequence) or len(values) == 0:
             raise ConfigError(f"sweep[{name!r}] must be a non-empty list of numbers")
         for v in values:

@@ -142,6 +142,8 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from ddpg_jax.evaluate import POLICIES
+
     parser = argparse.ArgumentParser(prog="python -m ddpg_jax.render", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dir")
@@ -150,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000, help="at most this many steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
     parser.add_argument("--every", type=int, default=2, help="draw every n-th step (default 2)")
-    parser.add_argument("--policy", choices=["final", "best"], default="final",
+    parser.add_argument("--policy", choices=list(POLICIES), default="final",
                         help="final: the actor at the end of training (default); best: the actor of the best in-JAX evaluation")
     args = parser.parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", default_gl_backend())

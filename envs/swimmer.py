@@ -291,23 +291,8 @@ class SwimmerBrax(brax_base.Env):
     :class:`Swimmer` is ``self.swimmer``.
     """
 
-    def __init__(
-        self,
-        xml_file: str = DEFAULT_XML,
-        frame_skip: int = 4,
-        forward_reward_weight: float = 1.0,
-        ctrl_cost_weight: float = 1e-4,
-        reset_noise_scale: float = 0.1,
-        exclude_current_positions_from_observation: bool = True,
-    ):
-        self.swimmer = Swimmer(
-            xml_file=xml_file,
-            frame_skip=frame_skip,
-            forward_reward_weight=forward_reward_weight,
-            ctrl_cost_weight=ctrl_cost_weight,
-            reset_noise_scale=reset_noise_scale,
-            exclude_current_positions_from_observation=exclude_current_positions_from_observation,
-        )
+    def __init__(self, **kwargs: Any):  # Swimmer's arguments and defaults, kept in one place
+        self.swimmer = Swimmer(**kwargs)
 
     def reset(self, rng: jax.Array) -> brax_base.State:
         data = self.swimmer.reset_data(rng)

@@ -70,7 +70,7 @@ def run_experiments(names: list[str], out: Path, parallel: int, time_limit: floa
     """Run ``names`` at most ``parallel`` at a time; returns each one's exit status."""
     env = dict(os.environ)
     env.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / parallel:.3f}")
-    pending, running, codes = list(names), {}, {}
+    pending, running, codes, interrupted = list(names), {}, {}, set()
     while pending or running:
         while pending and len(running) < parallel:
             name = pending.pop(0)
@@ -82,9 +82,9 @@ def run_experiments(names: list[str], out: Path, parallel: int, time_limit: floa
         for name, (proc, start, log) in list(running.items()):
             elapsed = time.monotonic() - start
             if proc.poll() is None:
-                if time_limit and elapsed > time_limit and not getattr(proc, "interrupted", False):
+                if time_limit and elapsed > time_limit and name not in interrupted:
                     proc.send_signal(signal.SIGINT)  # the run writes a checkpoint and exits 130
-                    proc.interrupted = True
+                    interrupted.add(name)
                 continue
             log.close()
             codes[name] = proc.returncode
@@ -109,14 +109,15 @@ def main(argv=None) -> int:
 
     todo = [n for n in names if status(args.out / n) != "done"]
     codes = run_experiments(todo, args.out, args.parallel, args.time_limit)
-    evaluations = [  # on the CPU (Gymnasium), all at once
-        subprocess.Popen([sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes)],
-                         stdout=open(args.out / f"{name}.eval.log", "w"), stderr=subprocess.STDOUT)
-        for name in names
-        if status(args.out / name) == "done" and not (args.out / name / "gymnasium_summary.md").is_file()
-    ]
-    for proc in evaluations:
+    evaluations = []  # on the CPU (Gymnasium), all at once
+    for name in names:
+        if status(args.out / name) == "done" and not (args.out / name / "gymnasium_summary.md").is_file():
+            log = open(args.out / f"{name}.eval.log", "w")
+            cmd = [sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes)]
+            evaluations.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+    for proc, log in evaluations:
         proc.wait()
+        log.close()
     for figure, (runs, labels, title) in COMPARISONS.items():
         if all(status(args.out / r) == "done" for r in runs):
             subprocess.run([sys.executable, str(HERE / "compare.py"), *[str(args.out / r) for r in runs],
