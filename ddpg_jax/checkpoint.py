@@ -193,7 +193,7 @@ def save_params(run_dir: str | os.PathLike, params: Mapping[str, Any]) -> Path:
 def load_params(run_dir: str | os.PathLike) -> dict:
     """The final parameters of a run as numpy arrays with a leading member axis.
 
-    Returns ``{"actor", "critic", "target_actor", "target_critic"}``, each a flax
+    Returns ``{"actor", "critic", "target_actor", "target_critic", "best_actor"}``, each a flax
     params tree. Member ``k`` is row ``k`` of ``config.json``'s member table, so e.g.
     ``jax.tree.map(lambda x: x[k], params["actor"])`` is member ``k``'s actor, ready
     for ``trainer.act``.

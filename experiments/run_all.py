@@ -39,7 +39,9 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     "fig12_leaky": ("fig12_activation.py", ["--set", "activation=leaky_relu"]),
     "mountain_car_noise_sweep": ("mountain_car_noise_sweep.py", []),
     "mountain_car_best": ("mountain_car_best.py", []),
-    "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "5"]),  # its 1M-transition buffers are large
+    # Swimmer's 500k-transition buffers make a checkpoint large: one every 2 chunks (100k steps)
+    "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "2"]),
+    "swimmer_best_64x64": ("swimmer_best.py", ["--set", "hidden_sizes=64,64", "--checkpoint-every", "2"]),
 }
 
 # figure name -> (runs, labels, title)
@@ -61,8 +63,9 @@ def status(run_dir: Path) -> str:
 def command(name: str, out: Path) -> list[str]:
     file, extra = EXPERIMENTS[name]
     run_dir = out / name
-    if status(run_dir) == "interrupted":
-        return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet"]
+    if status(run_dir) == "interrupted":  # a resumed run keeps its checkpoint cadence, not its overrides
+        cadence = extra[extra.index("--checkpoint-every"):][:2] if "--checkpoint-every" in extra else []
+        return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet", *cadence]
     return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra]
 
 

@@ -34,6 +34,8 @@ def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):
     (tmp_path / "x" / "config.json").write_text("{}")
     assert run_all.status(tmp_path / "x") == "interrupted"
     assert run_all.command("x", tmp_path)[-3:] == ["--resume", str(tmp_path / "x"), "--quiet"]
+    monkeypatch.setitem(run_all.EXPERIMENTS, "x", ("x.py", ["--set", "tau=0.5", "--checkpoint-every", "2"]))
+    assert run_all.command("x", tmp_path)[-5:] == ["--resume", str(tmp_path / "x"), "--quiet", "--checkpoint-every", "2"]
 
 
 def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
