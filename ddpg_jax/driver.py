@@ -280,6 +280,7 @@ def run_population(
     checkpoint_every: int = 1,
     trainer: Trainer | None = None,
     devices=None,
+    stop_fn: Callable[[], bool] | None = None,
 ) -> RunResult:
     """Train every member of ``population`` for ``config.total_steps`` and return the records.
 
@@ -304,6 +305,9 @@ def run_population(
         ``jax.devices()``, every host's in a multi-host run). A slice is padded to a
         multiple of their number; checkpoints hold only real members, so a run can
         resume on a different number of devices.
+      stop_fn: asked after every chunk; when it returns True, the run writes a
+        checkpoint (whatever ``checkpoint_every`` says) and stops by raising
+        ``KeyboardInterrupt``: a time limit that loses no finished chunk.
 
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
     resume point, and the exception propagates.
@@ -353,7 +357,9 @@ def run_population(
             else:
                 position.chunks_done, position.state = done, state
 
-            if checkpoint_dir is not None and is_writer() and (position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0):
+            stop = stop_fn is not None and position.slice < len(slices) and stop_fn()
+            due = stop or position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0
+            if checkpoint_dir is not None and is_writer() and due:
                 t1 = time.perf_counter()
                 _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks, n_real)
                 timings["checkpoint"] += time.perf_counter() - t1
@@ -369,6 +375,8 @@ def run_population(
                     "time/agent_steps_per_second": n_real * config.eval_every / seconds,
                 })  # fmt: skip
                 timings["progress"] += time.perf_counter() - t1
+            if stop:
+                raise KeyboardInterrupt("stop_fn asked to stop")
 
     timings["total"] = time.perf_counter() - started
     timings["agent_steps_trained"] = agent_steps - steps["agent_steps_start"]

@@ -359,7 +359,7 @@ the run directory holds config.json, episodes.csv, eval.csv, losses.csv, summary
 learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
 ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 
-exit status: 0 done, 2 bad input (nothing written), 130 interrupted (resume with --resume)."""
+exit status: 0 done, 2 bad input (nothing written), 130 interrupted or past --time-limit (resume with --resume)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -377,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--force", action="store_true", help="replace an existing run directory")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
+    parser.add_argument("--time-limit", type=float, metavar="SECONDS",
+                        help="stop at the first chunk boundary after SECONDS, with a checkpoint (exit 130; --resume continues)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (the summary is still printed at the end)")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
@@ -403,6 +405,8 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     """Validate everything the user gave; raise :class:`UsageError` before any write."""
     if args.checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     if args.resume is not None:
         conflicting = {
             "a config file": args.config_file is not None,
@@ -468,10 +472,12 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"{'resuming' if plan.resuming else 'training'} {population.size} members x {config.total_steps:,} env steps"
             f"{f' ({resumed_from})' if resumed_from else ''} -> {run_dir}; the first chunk includes compilation"
         )
+    deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
     try:
         result = driver.run_population(
             config, population, progress_fn=progress, checkpoint_dir=run_dir,
             checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
+            stop_fn=None if deadline is None else (lambda: time.monotonic() > deadline),
         )
         if progress:
             progress.close()
@@ -526,6 +532,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if args.distributed:
+            if args.time_limit is not None:  # each host's clock would pick its own chunk to stop at
+                raise UsageError("--time-limit cannot be used with --distributed")
             sharding.initialize_distributed()
         plan = prepare(args, argv)
     except SystemExit as e:  # --help

@@ -4,9 +4,9 @@ Every experiment is its own ``python -m ddpg_jax.run`` process, so runs whose ar
 differ in a static field (noise process, activation) are separate compiles. Several run
 at once on one accelerator (``--parallel``): each small population leaves the device
 idle between its steps, so side-by-side processes fill it. Each process gets an equal
-share of device memory. A run that passes ``--time-limit`` is interrupted with SIGINT,
-which leaves a checkpoint: ``--resume`` continues it later (this script skips finished
-runs and resumes interrupted ones when run again with the same ``--out``).
+share of device memory. A run past ``--time-limit`` stops at its next chunk boundary
+with a checkpoint (``ddpg_jax.run --time-limit``); running this script again with the
+same ``--out`` skips finished runs and resumes the stopped ones.
 
 Each finished run is then evaluated on the Gymnasium reference (``python -m
 ddpg_jax.evaluate``), and the two-run comparisons (Fig. 7, Fig. 12) are drawn.
@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).parent
+GRACE_S = 60.0  # past --time-limit, how long a run may take to finish its chunk before SIGINT
 
 # name -> (config file, extra command-line arguments)
 EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
@@ -60,13 +61,14 @@ def status(run_dir: Path) -> str:
     return "new"
 
 
-def command(name: str, out: Path) -> list[str]:
+def command(name: str, out: Path, time_limit: float | None = None) -> list[str]:
     file, extra = EXPERIMENTS[name]
     run_dir = out / name
+    limit = [] if time_limit is None else ["--time-limit", f"{time_limit:g}"]
     if status(run_dir) == "interrupted":  # a resumed run keeps its checkpoint cadence, not its overrides
         cadence = extra[extra.index("--checkpoint-every"):][:2] if "--checkpoint-every" in extra else []
-        return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet", *cadence]
-    return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra]
+        return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet", *cadence, *limit]
+    return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra, *limit]
 
 
 def run_experiments(names: list[str], out: Path, parallel: int, time_limit: float | None) -> dict[str, int]:
@@ -78,15 +80,17 @@ def run_experiments(names: list[str], out: Path, parallel: int, time_limit: floa
         while pending and len(running) < parallel:
             name = pending.pop(0)
             log = open(out / f"{name}.log", "a")
-            proc = subprocess.Popen(command(name, out), stdout=log, stderr=subprocess.STDOUT, env=env)
+            proc = subprocess.Popen(command(name, out, time_limit), stdout=log, stderr=subprocess.STDOUT, env=env)
             running[name] = (proc, time.monotonic(), log)
             print(f"[start] {name}", flush=True)
         time.sleep(1.0)
         for name, (proc, start, log) in list(running.items()):
             elapsed = time.monotonic() - start
             if proc.poll() is None:
-                if time_limit and elapsed > time_limit and name not in interrupted:
-                    proc.send_signal(signal.SIGINT)  # the run writes a checkpoint and exits 130
+                # The run stops itself at the first chunk boundary past its --time-limit, with a
+                # checkpoint; one whose chunk overruns by GRACE_S is stopped at its last checkpoint.
+                if time_limit and elapsed > time_limit + GRACE_S and name not in interrupted:
+                    proc.send_signal(signal.SIGINT)
                     interrupted.add(name)
                 continue
             log.close()
@@ -101,7 +105,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", required=True, type=Path, help="one run directory per experiment goes here")
     parser.add_argument("--only", help=f"comma-separated subset of: {','.join(EXPERIMENTS)}")
     parser.add_argument("--parallel", type=int, default=1, help="experiments at once on the device (default 1)")
-    parser.add_argument("--time-limit", type=float, help="seconds per run before it is interrupted (resumable)")
+    parser.add_argument("--time-limit", type=float, help="seconds per run before it stops at a chunk boundary (resumable)")
     parser.add_argument("--episodes", type=int, default=10, help="Gymnasium evaluation episodes per member")
     args = parser.parse_args(argv)
     names = args.only.split(",") if args.only else list(EXPERIMENTS)

@@ -167,6 +167,22 @@ def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, population, trai
 
 
 @pytest.mark.slow
+def test_stop_fn_checkpoints_the_chunk_it_stops_after(tmp_path, population, trainer, uninterrupted):
+    asked = []
+
+    def stop_after_five():
+        asked.append(1)
+        return len(asked) == 5
+
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, checkpoint_every=3, trainer=trainer, stop_fn=stop_after_five)
+    meta = ckpt.load_checkpoint_meta(tmp_path)
+    assert meta["slice"] * CONFIG.num_chunks + meta["chunks_done"] == 5  # not 3, the cadence's last
+    resumed = driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer, stop_fn=lambda: False)
+    assert_same_results(resumed, uninterrupted)
+
+
+@pytest.mark.slow
 def test_an_interrupted_checkpoint_write_keeps_the_last_good_one(tmp_path, population, trainer, uninterrupted, monkeypatch):
     real_savez, saves = np.savez, []
 

@@ -64,6 +64,8 @@ BAD_SETS = [
     (["--seeds", "0"], "seeds must be a positive integer"),
     (["--seeds", "two"], "invalid int value: 'two'"),
     (["--bogus"], "unrecognized arguments: --bogus"),
+    (["--time-limit", "0"], "--time-limit must be > 0 seconds"),
+    (["--time-limit", "60", "--distributed"], "--time-limit cannot be used with --distributed"),
 ]
 
 
@@ -205,6 +207,18 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
     assert len(json.loads((out / "config.json").read_text())["resumed"]) == 1
 
     fails(["--resume", out], capsys, "already complete")
+
+
+@pytest.mark.slow
+def test_a_time_limit_stops_at_a_chunk_boundary_with_a_checkpoint(tmp_path, capsys, finished_run):
+    out = tmp_path / "run"
+    # Past the limit after the first chunk: that chunk is checkpointed although the cadence says every 5.
+    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--checkpoint-every", "5"]) == 130
+    err = capsys.readouterr().err
+    assert "1 of 9 chunks checkpointed" in err and f"--resume {out}" in err
+    assert run.main(["--resume", str(out)]) == 0
+    for name in ("episodes.csv", "eval.csv", "summary.csv"):
+        assert (out / name).read_text() == (finished_run / name).read_text(), name
 
 
 def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():

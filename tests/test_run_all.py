@@ -36,6 +36,7 @@ def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):
     assert run_all.command("x", tmp_path)[-3:] == ["--resume", str(tmp_path / "x"), "--quiet"]
     monkeypatch.setitem(run_all.EXPERIMENTS, "x", ("x.py", ["--set", "tau=0.5", "--checkpoint-every", "2"]))
     assert run_all.command("x", tmp_path)[-5:] == ["--resume", str(tmp_path / "x"), "--quiet", "--checkpoint-every", "2"]
+    assert run_all.command("x", tmp_path, time_limit=90)[-2:] == ["--time-limit", "90"]
 
 
 def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
