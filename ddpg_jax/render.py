@@ -3,9 +3,9 @@
     python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S] [--policy final|best]
 
 The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested). The
-Swimmer is drawn by ``mujoco.Renderer`` through whichever OpenGL backend works:
-``MUJOCO_GL`` if set, else EGL (GPU machines), else OSMesa (CPU machines, ``apt-get
-install libosmesa6``). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
+Swimmer is drawn by ``mujoco.Renderer`` through whichever headless OpenGL backend is
+there: ``MUJOCO_GL`` if set, else EGL or OSMesa, whichever's library loads (``apt-get
+install libosmesa6`` on a CPU machine). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
 """
 
 from __future__ import annotations
@@ -68,11 +68,46 @@ def mountain_car_frames(states, width: int = 480, height: int = 320) -> list[np.
     return frames
 
 
-def default_gl_backend() -> str:
-    """MUJOCO_GL if set, else EGL where an NVIDIA device exists, else OSMesa (software)."""
+# The shared libraries PyOpenGL loads for each of MuJoCo's headless backends.
+GL_LIBRARIES = {"egl": ("libEGL.so.1", "libEGL.so"), "osmesa": ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")}
+
+
+def _loads(names: Sequence[str]) -> bool:
+    import ctypes
+
+    for name in names:
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            pass
+    return False
+
+
+def default_gl_backend() -> str | None:
+    """MUJOCO_GL if set; else EGL or OSMesa, whichever's library loads (EGL first where an
+    NVIDIA device exists); None when neither does.
+
+    Probing matters: with ``MUJOCO_GL=egl`` and no libEGL, ``import mujoco`` itself fails,
+    and with it the MJX Swimmer, rendering or not (GPU machines without a GL stack).
+    """
     if "MUJOCO_GL" in os.environ:
         return os.environ["MUJOCO_GL"]
-    return "egl" if Path("/dev/nvidia0").exists() else "osmesa"
+    order = ("egl", "osmesa") if Path("/dev/nvidia0").exists() else ("osmesa", "egl")
+    return next((backend for backend in order if _loads(GL_LIBRARIES[backend])), None)
+
+
+def use_gl_backend() -> str | None:
+    """Point MuJoCo (and PyOpenGL) at :func:`default_gl_backend`, before mujoco is imported.
+
+    Returns the backend, or None where no headless OpenGL exists: then nothing is set,
+    mujoco imports and simulates as usual, and only ``mujoco.Renderer`` will fail.
+    """
+    backend = default_gl_backend()
+    if backend is not None:
+        os.environ.setdefault("MUJOCO_GL", backend)
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    return backend
 
 
 def swimmer_frames(env, states, width: int = 480, height: int = 320) -> list[np.ndarray]:
@@ -155,8 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--policy", choices=list(POLICIES), default="final",
                         help="final: the actor at the end of training (default); best: the actor of the best in-JAX evaluation")
     args = parser.parse_args(argv)
-    os.environ.setdefault("MUJOCO_GL", default_gl_backend())
-    os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    use_gl_backend()
     from ddpg_jax.run import UsageError
 
     try:

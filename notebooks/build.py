@@ -1,6 +1,6 @@
 """Write the notebooks from the cell sources below, so they are reviewed as code.
 
-    python notebooks/build.py            # writes notebooks/*.ipynb without outputs
+    python notebooks/build.py            # writes notebooks/*.ipynb whose cells changed, without outputs
     python notebooks/build.py --execute  # also runs them (SIZE from DDPG_JAX_NOTEBOOK_SIZE)
 
 Each notebook has one size knob, ``SIZE``: ``"tiny"`` (CI, a CPU, a few minutes for all
@@ -177,8 +177,8 @@ def swimmer():
         new_code_cell(SIZE_CELL),
         new_code_cell(
             '''\
-import os
-os.environ.setdefault("MUJOCO_GL", "egl" if jax.default_backend() == "gpu" else "osmesa")
+from ddpg_jax.render import use_gl_backend
+print("MuJoCo rendering through", use_gl_backend() or "nothing: no EGL or OSMesa here, the gait is drawn as a path")
 import tempfile
 from IPython.display import Image, Markdown, display
 from ddpg_jax import Config, make_population, outputs
@@ -243,6 +243,12 @@ def build(name: str):
     return nb
 
 
+def _same_sources(path: Path, nb) -> bool:
+    if not path.is_file():
+        return False
+    return [c.source for c in nbformat.read(path, as_version=4).cells] == [c.source for c in nb.cells]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--execute", action="store_true")
@@ -252,6 +258,8 @@ def main(argv=None):
         if args.only and args.only != name:
             continue
         nb = build(name)
+        if not args.execute and _same_sources(HERE / name, nb):
+            continue  # keeps the outputs of the last real run
         if args.execute:
             from nbclient import NotebookClient
 

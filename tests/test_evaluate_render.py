@@ -86,12 +86,27 @@ def test_render_mountain_car_gif(run_dir, tmp_path):
     assert render.main([str(run_dir), "--member", "7"]) == 2
 
 
+def test_gl_backend_is_probed_not_assumed(monkeypatch):
+    # A private environment: use_gl_backend writes to it.
+    monkeypatch.setattr(os, "environ", {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")})
+    monkeypatch.setattr(render, "GL_LIBRARIES", {"egl": ("libno-such-egl.so",), "osmesa": ("libno-such-osmesa.so",)})
+    assert render.default_gl_backend() is None
+    assert render.use_gl_backend() is None and "MUJOCO_GL" not in os.environ  # mujoco still imports
+    monkeypatch.setattr(render, "GL_LIBRARIES", {"egl": ("libno-such-egl.so",), "osmesa": ("libc.so.6",)})
+    assert render.use_gl_backend() == "osmesa" and os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == "osmesa"
+    os.environ["MUJOCO_GL"] = "egl"
+    assert render.default_gl_backend() == "egl"  # the user's choice stands
+
+
 def _gl_available() -> bool:
     import subprocess
     import sys
 
     code = "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); r = mujoco.Renderer(m, 8, 8); r.render()"
-    env = dict(os.environ, MUJOCO_GL=render.default_gl_backend(), PYOPENGL_PLATFORM=render.default_gl_backend())
+    backend = render.default_gl_backend()
+    if backend is None:
+        return False
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True).returncode == 0
 
 
@@ -113,7 +128,8 @@ frames = swimmer_frames(trainer.env, states, width=64, height=48)
 write_video(frames, r"{tmp_path / 'swim.gif'}")
 print(json.dumps(dict(n=len(frames), shape=list(frames[0].shape), std=float(np.std(frames[0])))))
 """
-    env = dict(os.environ, MUJOCO_GL=render.default_gl_backend(), PYOPENGL_PLATFORM=render.default_gl_backend())
+    backend = render.default_gl_backend()
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
