@@ -7,9 +7,11 @@ with gamma 0.9999, a 1M replay buffer, batch 256, Adam 1e-3 and Gaussian noise o
 This is DDPG (one critic, no target smoothing, no policy delay) with those settings,
 sweeping the discount (0.99, 0.999, 0.9999) and the actor's learning rate over 8 seeds each.
 
-On the CPU, with 64x64 networks, one of two seeds reached 305 on Gymnasium Swimmer-v5
-with gamma 0.999 (the other stayed near 0); one seed with gamma 0.9999 reached 30, its
-single critic overestimating Q about twentyfold (experiments/README.md).
+On the CPU, with 64x64 networks and gamma 0.999, one lone seed reached 305 on Gymnasium
+Swimmer-v5; over 8 seeds, two swam for a while (up to 341) and all ended near 0 as their
+critics overestimated Q (best-evaluation actors: median 109, one seed 334). One seed with
+gamma 0.9999 reached 30, its critic overestimating about twentyfold (experiments/README.md).
+This config is the starting point of the sweep, not a solved Swimmer.
 
 Each agent collects its 1M environment steps from 16 Swimmers at once and takes 8
 updates per vectorised step (500k updates in all), which keeps the scan 62.5k steps long.
