@@ -8,8 +8,9 @@ share of device memory. A run past ``--time-limit`` stops at its next chunk boun
 with a checkpoint (``ddpg_jax.run --time-limit``); running this script again with the
 same ``--out`` skips finished runs and resumes the stopped ones.
 
-Each finished run is then evaluated on the Gymnasium reference (``python -m
-ddpg_jax.evaluate``), and the two-run comparisons (Fig. 7, Fig. 12) are drawn.
+Each run is evaluated on the Gymnasium reference (``python -m ddpg_jax.evaluate``, on the
+CPU) as soon as it is done, while the others train; then the two-run comparisons (Fig. 7,
+Fig. 12) are drawn.
 
     python experiments/run_all.py --out runs/report                       # everything
     python experiments/run_all.py --out runs/report --only table1_fig9,fig8_theta --parallel 2
@@ -24,6 +25,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 HERE = Path(__file__).parent
 GRACE_S = 60.0  # past --time-limit, how long a run may take to finish its chunk before SIGINT
@@ -71,8 +73,13 @@ def command(name: str, out: Path, time_limit: float | None = None) -> list[str]:
     return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra, *limit]
 
 
-def run_experiments(names: list[str], out: Path, parallel: int, time_limit: float | None) -> dict[str, int]:
-    """Run ``names`` at most ``parallel`` at a time; returns each one's exit status."""
+def run_experiments(names: list[str], out: Path, parallel: int, time_limit: float | None,
+                    on_done: Callable[[str], None] = lambda name: None) -> dict[str, int]:
+    """Run ``names`` at most ``parallel`` at a time; returns each one's exit status.
+
+    ``on_done(name)`` is called as soon as a run has finished its results, while the others
+    still train (the Gymnasium evaluation starts there, so a later time limit cannot cost it).
+    """
     env = dict(os.environ)
     env.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{0.9 / parallel:.3f}")
     pending, running, codes, interrupted = list(names), {}, {}, set()
@@ -97,6 +104,8 @@ def run_experiments(names: list[str], out: Path, parallel: int, time_limit: floa
             codes[name] = proc.returncode
             print(f"[exit {proc.returncode}] {name} after {elapsed:.0f} s", flush=True)
             del running[name]
+            if status(out / name) == "done":
+                on_done(name)
     return codes
 
 
@@ -114,14 +123,19 @@ def main(argv=None) -> int:
         parser.error(f"unknown experiment {unknown[0]!r}" if unknown else "--parallel must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
 
-    todo = [n for n in names if status(args.out / n) != "done"]
-    codes = run_experiments(todo, args.out, args.parallel, args.time_limit)
-    evaluations = []  # on the CPU (Gymnasium), all at once
-    for name in names:
-        if status(args.out / name) == "done" and not (args.out / name / "gymnasium_summary.md").is_file():
+    evaluations = []  # on the CPU (Gymnasium), each as soon as its run is done
+
+    def evaluate(name: str) -> None:
+        if not (args.out / name / "gymnasium_summary.md").is_file():
             log = open(args.out / f"{name}.eval.log", "w")
             cmd = [sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes)]
             evaluations.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+
+    for name in names:
+        if status(args.out / name) == "done":
+            evaluate(name)
+    todo = [n for n in names if status(args.out / n) != "done"]
+    codes = run_experiments(todo, args.out, args.parallel, args.time_limit, on_done=evaluate)
     for proc, log in evaluations:
         proc.wait()
         log.close()

@@ -57,6 +57,16 @@ def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
     assert (out / "a" / "summary.csv").stat().st_mtime_ns == before
 
 
+def test_a_finished_run_is_handed_on_before_the_next_one_trains(tmp_path, monkeypatch):
+    (tmp_path / "tiny.py").write_text(TINY)
+    monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), []), "b": (str(tmp_path / "tiny.py"), [])})
+    seen = []
+    codes = run_all.run_experiments(["a", "b"], tmp_path, parallel=1, time_limit=None,
+                                    on_done=lambda name: seen.append((name, run_all.status(tmp_path / "b"))))
+    assert codes == {"a": 0, "b": 0}
+    assert seen == [("a", "new"), ("b", "done")]  # a's evaluation could start while b had not begun
+
+
 def test_unknown_experiment_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run_all.main(["--out", str(tmp_path), "--only", "fig99"])
