@@ -98,16 +98,19 @@ def test_gl_backend_is_probed_not_assumed(monkeypatch):
     assert render.default_gl_backend() == "egl"  # the user's choice stands
 
 
+def _gl_env() -> dict | None:
+    """This environment pointed at the headless OpenGL found here; None if there is none."""
+    backend = render.default_gl_backend()
+    return None if backend is None else dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+
+
 def _gl_available() -> bool:
     import subprocess
     import sys
 
     code = "import mujoco; m = mujoco.MjModel.from_xml_string('<mujoco/>'); r = mujoco.Renderer(m, 8, 8); r.render()"
-    backend = render.default_gl_backend()
-    if backend is None:
-        return False
-    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True).returncode == 0
+    env = _gl_env()
+    return env is not None and subprocess.run([sys.executable, "-c", code], env=env, capture_output=True).returncode == 0
 
 
 @pytest.mark.slow
@@ -128,9 +131,7 @@ frames = swimmer_frames(trainer.env, states, width=64, height=48)
 write_video(frames, r"{tmp_path / 'swim.gif'}")
 print(json.dumps(dict(n=len(frames), shape=list(frames[0].shape), std=float(np.std(frames[0])))))
 """
-    backend = render.default_gl_backend()
-    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", code], env=_gl_env(), capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["n"] == 11 and result["shape"] == [48, 64, 3] and result["std"] > 1.0  # the scene was drawn
