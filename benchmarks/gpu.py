@@ -3,11 +3,13 @@
 * ours: agent-steps/s of the whole trainer (one env step + one DDPG update of the
   report's Table I networks, 256x256, batch 128, per agent) and its compile time;
 * update ceiling: the same vmapped DDPG update alone on random minibatches;
-* physics ceiling (Swimmer): the vmapped MJX Swimmer step alone;
+* physics ceiling (Swimmer): the vmapped MJX Swimmer step alone (``--part physics``: only
+  that, with the time per vectorised step, to see where launches stop dominating);
 * rejax: TD3 configured as DDPG (see ``benchmarks/rejax_td3.py``), in its own interpreter.
 
     python benchmarks/gpu.py --part mountaincar --populations 1,16,128,1024,4096
     python benchmarks/gpu.py --part swimmer --populations 1,16,128,256
+    python benchmarks/gpu.py --part physics --populations 1,16,256,1024 --chunk-steps 100
     python benchmarks/gpu.py --part rejax --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
     python benchmarks/gpu.py --part scaling --populations 4096     # devices x agent-steps/s
 """
@@ -50,6 +52,18 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
         row["compile s"] = compile_s
         rows.append(row)
         print(f"# {env_name} population {p}: {row}", flush=True)
+    return rows
+
+
+def physics_rows(populations, steps: int):
+    """The MJX Swimmer alone: a scan of ``steps`` vectorised steps of random actions per batch size."""
+    env, params = envs.make("Swimmer-v5")
+    rows = []
+    for p in populations:
+        rate = jax_env_rate(env, params, p, steps)  # median of 3 runs after a compiling warm-up
+        rows.append({"env": "Swimmer", "batch": p, "env-steps/s": rate, "ms per vectorised step": 1e3 * p / rate,
+                     "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")})
+        print(f"# {rows[-1]}", flush=True)
     return rows
 
 
@@ -106,7 +120,7 @@ def rejax_rows(populations, steps: int, site: str, hidden: str):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["mountaincar", "swimmer", "rejax", "scaling"], required=True)
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "physics", "rejax", "scaling"], required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
@@ -127,6 +141,8 @@ def main(argv=None):
         rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
+    elif args.part == "physics":
+        rows = physics_rows(pops, args.chunk_steps)
     else:  # one row per device count: on one GPU, one row
         rows = scaling_rows(pops, args.chunk_steps)
     print_table(rows)

@@ -103,6 +103,7 @@ class Config:
     # ---- networks and replay (static) ----
     hidden_sizes: tuple = _static((256, 256), "hidden layer widths of both actor and critic", _hidden)
     activation: str = _static("relu", "hidden activation: relu, leaky_relu (the report's Fig. 12) or tanh", _one_of(ACTIVATIONS))
+    layer_norm: bool = _static(False, "LayerNorm before each hidden activation of actor and critic (OpenAI Baselines' DDPG)")
     batch_size: int = _static(128, "minibatch size of each update", _positive)
     buffer_size: int = _static(50_000, "replay buffer capacity in transitions", _positive)
     noise: str = _static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", _one_of(NOISE_KINDS))

@@ -20,12 +20,16 @@ class MLP(nn.Module):
     hidden_sizes: Sequence[int]
     activation: str
     out_dim: int
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x):
         act = ACTIVATIONS[self.activation]
         for width in self.hidden_sizes:
-            x = act(nn.Dense(width)(x))
+            x = nn.Dense(width)(x)
+            if self.layer_norm:  # between the layer and its activation, as in OpenAI Baselines' DDPG
+                x = nn.LayerNorm()(x)
+            x = act(x)
         return nn.Dense(self.out_dim, kernel_init=_final_init, bias_init=_final_init)(x)
 
 
@@ -37,10 +41,11 @@ class Actor(nn.Module):
     action_dim: int
     action_low: tuple  # per-dimension bounds, as floats so the module stays hashable
     action_high: tuple
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs):
-        raw = jnp.tanh(MLP(self.hidden_sizes, self.activation, self.action_dim)(obs))
+        raw = jnp.tanh(MLP(self.hidden_sizes, self.activation, self.action_dim, self.layer_norm)(obs))
         low = jnp.asarray(self.action_low, jnp.float32)
         high = jnp.asarray(self.action_high, jnp.float32)
         return low + (raw + 1.0) * (high - low) / 2.0
@@ -51,8 +56,9 @@ class Critic(nn.Module):
 
     hidden_sizes: Sequence[int]
     activation: str
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
-        return MLP(self.hidden_sizes, self.activation, 1)(x)[..., 0]
+        return MLP(self.hidden_sizes, self.activation, 1, self.layer_norm)(x)[..., 0]

@@ -115,9 +115,9 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
     episode_steps = int(env_params.max_steps_in_episode)
 
     actor_net = Actor(
-        config.hidden_sizes, config.activation, action_dim, tuple(map(float, low)), tuple(map(float, high))
+        config.hidden_sizes, config.activation, action_dim, tuple(map(float, low)), tuple(map(float, high)), config.layer_norm
     )
-    critic_net = Critic(config.hidden_sizes, config.activation)
+    critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
     noise = make_noise(config.noise, action_dim, episode_steps)
     n_envs = config.num_envs
 

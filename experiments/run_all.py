@@ -45,6 +45,7 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     # Swimmer's 500k-transition buffers make a checkpoint large: one every 2 chunks (100k steps)
     "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "2"]),
     "swimmer_best_64x64": ("swimmer_best.py", ["--set", "hidden_sizes=64,64", "--checkpoint-every", "2"]),
+    "swimmer_layer_norm": ("swimmer_layer_norm.py", ["--checkpoint-every", "2"]),
 }
 
 # figure name -> (runs, labels, title)

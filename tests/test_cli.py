@@ -125,8 +125,8 @@ def test_bad_resume(tmp_path, capsys):
 
 
 def test_set_values_are_typed_by_the_field():
-    assert run.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)"]) == {
-        "hidden_sizes": (32,), "batch_size": 100, "tau": 0.05, "env": "Swimmer-v5",
+    assert run.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)", "layer_norm=true"]) == {
+        "hidden_sizes": (32,), "batch_size": 100, "tau": 0.05, "env": "Swimmer-v5", "layer_norm": True,
     }
 
 

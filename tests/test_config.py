@@ -28,7 +28,7 @@ def test_every_field_is_documented_and_classified():
     ({"ou_theta": 0.0}, "ou_theta"), ({"tau": 1.5}, "tau"), ({"tau": 0.0}, "tau"),
     ({"batch_size": 100, "buffer_size": 50}, "larger than buffer_size"), ({"total_steps": -5}, "total_steps"),
     ({"env": "MountainCar-v9"}, "env"), ({"noise": "uo"}, "did you mean 'ou'"), ({"batch_size": "abc"}, "type int"),
-    ({"hidden_sizes": (0, 3)}, "hidden_sizes"), ({"total_steps": 1000, "eval_every": 300}, "multiple of eval_every"),
+    ({"hidden_sizes": (0, 3)}, "hidden_sizes"), ({"layer_norm": 1}, "type bool"), ({"total_steps": 1000, "eval_every": 300}, "multiple of eval_every"),
 ])
 def test_bad_values_are_refused_with_the_field_named(changes, message):
     with pytest.raises(ConfigError, match=message):
