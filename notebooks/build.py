@@ -185,11 +185,13 @@ from ddpg_jax import Config, make_population, outputs
 from ddpg_jax.driver import run_population
 
 if SIZE == "full":
-    # experiments/swimmer_best.py, shortened: 16 Swimmers per agent, 8 updates per step, gamma 0.999
+    # experiments/swimmer_layer_norm.py, shortened: 16 Swimmers per agent, 8 updates per step,
+    # gamma 0.999, 64x64 networks with LayerNorm
     config, seeds = Config(env="Swimmer-v5", total_steps=300_000, num_envs=16, updates_per_step=8,
                            buffer_size=300_000, batch_size=256, learning_starts=10_000, random_steps=10_000,
                            noise="gaussian", gaussian_sigma=0.1, actor_lr=1e-3, critic_lr=1e-3, tau=5e-3,
-                           gamma=0.999, eval_every=50_000, eval_episodes=3), 8
+                           gamma=0.999, hidden_sizes=(64, 64), layer_norm=True,
+                           eval_every=50_000, eval_episodes=3), 8
 else:
     config, seeds = Config(env="Swimmer-v5", total_steps=400, eval_every=200, hidden_sizes=(16, 16),
                            eval_episodes=1, max_episode_steps=100, batch_size=32, buffer_size=1_000,
