@@ -44,8 +44,8 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     "mountain_car_best": ("mountain_car_best.py", []),
     # Swimmer's 500k-transition buffers make a checkpoint large: one every 2 chunks (100k steps)
     "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "2"]),
-    "swimmer_best_64x64": ("swimmer_best.py", ["--set", "hidden_sizes=64,64", "--checkpoint-every", "2"]),
-    "swimmer_layer_norm": ("swimmer_layer_norm.py", ["--checkpoint-every", "2"]),
+    "swimmer_sweep": ("swimmer_sweep.py", ["--checkpoint-every", "2"]),
+    "swimmer_sweep_no_layer_norm": ("swimmer_sweep.py", ["--set", "layer_norm=false", "--checkpoint-every", "2"]),
 }
 
 # figure name -> (runs, labels, title)

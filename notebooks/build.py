@@ -185,7 +185,7 @@ from ddpg_jax import Config, make_population, outputs
 from ddpg_jax.driver import run_population
 
 if SIZE == "full":
-    # experiments/swimmer_layer_norm.py, shortened: 16 Swimmers per agent, 8 updates per step,
+    # experiments/swimmer_best.py, shortened: 16 Swimmers per agent, 8 updates per step,
     # gamma 0.999, 64x64 networks with LayerNorm
     config, seeds = Config(env="Swimmer-v5", total_steps=300_000, num_envs=16, updates_per_step=8,
                            buffer_size=300_000, batch_size=256, learning_starts=10_000, random_steps=10_000,

@@ -26,6 +26,17 @@ def test_every_experiment_file_exists():
         assert set(runs) <= set(run_all.EXPERIMENTS)
 
 
+@pytest.mark.parametrize("name", sorted(run_all.EXPERIMENTS))
+def test_every_experiment_loads_with_its_arguments(name):
+    """Each run's config file and its extra --set arguments make a valid population."""
+    from ddpg_jax import run
+
+    file, extra = run_all.EXPERIMENTS[name]
+    assignments = [extra[i + 1] for i, a in enumerate(extra) if a == "--set"]
+    spec = run.apply_overrides(run.load_config_file(ROOT / "experiments" / file), run.parse_assignments(assignments), None)
+    assert spec.seeds >= 8 and spec.population().size >= spec.seeds
+
+
 def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):
     monkeypatch.setitem(run_all.EXPERIMENTS, "x", ("x.py", ["--set", "tau=0.5"]))
     (tmp_path / "x").mkdir()
