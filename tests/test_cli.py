@@ -236,3 +236,25 @@ def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
     line = stream.getvalue()
     assert line.count("\n") == 1 and "\r" not in line
     assert line.startswith("[#####-----]  50% | slice 2/3 | 1,000/3,000 env steps | 15.3k agent-steps/s | eval -1.23 | train - |")
+
+
+@pytest.mark.slow
+def test_compare_draws_runs_side_by_side_and_refuses_an_unfinished_one(finished_run, tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare", Path(__file__).resolve().parents[1] / "experiments" / "compare.py")
+    compare = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(compare)
+    out = tmp_path / "cmp.png"
+    assert compare.main([str(finished_run), str(finished_run), "--labels", "a,b", "--out", str(out), "--q"]) == 0
+    assert out.stat().st_size > 10_000
+    # The Q panel's curves are the members' mean Q per chunk, grouped like the returns.
+    _, q_steps, q_rows = compare.curves(finished_run, q=True)[0][0]
+    members = pd.DataFrame(json.loads((finished_run / "config.json").read_text())["members"])
+    losses = pd.read_csv(finished_run / "losses.csv")
+    first = losses[losses.member.isin(members[members.combination == 0].member)]
+    assert list(q_steps) == sorted(first.step.unique())
+    np.testing.assert_allclose(np.sort(q_rows.ravel()), np.sort(first.q_mean.to_numpy()), rtol=1e-6)
+    assert compare.main([str(finished_run), str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
+    assert "has no eval.csv" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
