@@ -32,8 +32,8 @@ def test_every_experiment_loads_with_its_arguments(name):
     from ddpg_jax import run
 
     file, extra = run_all.EXPERIMENTS[name]
-    assignments = [extra[i + 1] for i, a in enumerate(extra) if a == "--set"]
-    spec = run.apply_overrides(run.load_config_file(ROOT / "experiments" / file), run.parse_assignments(assignments), None)
+    args = run.build_parser().parse_args([str(ROOT / "experiments" / file), *extra])  # the CLI's own parsing
+    spec = run.apply_overrides(run.load_config_file(args.config_file), run.parse_assignments(args.assignments), args.seeds)
     assert spec.seeds >= 8 and spec.population().size >= spec.seeds
 
 
