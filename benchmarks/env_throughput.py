@@ -22,7 +22,8 @@ import envs  # noqa: E402
 from _common import header, print_table, timed  # noqa: E402
 
 
-def jax_env_rate(env, params, batch: int, steps: int) -> float:
+def env_rollout_program(env, params, batch: int, steps: int):
+    """``rollout(key)``: a scan of ``steps`` vectorised steps of ``batch`` envs with random actions."""
     space = env.action_space(params)
     low, high = jnp.asarray(space.low), jnp.asarray(space.high)
     dim = space.shape[0]
@@ -39,7 +40,11 @@ def jax_env_rate(env, params, batch: int, steps: int) -> float:
 
         return jax.lax.scan(body, state, jax.random.split(key, steps))[1].sum()
 
-    return batch * steps / timed(rollout, jax.random.key(0))
+    return rollout
+
+
+def jax_env_rate(env, params, batch: int, steps: int) -> float:
+    return batch * steps / timed(env_rollout_program(env, params, batch, steps), jax.random.key(0))
 
 
 def gymnasium_rate(batch: int, steps: int) -> float:

@@ -43,8 +43,8 @@ def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[floa
     return population * config.eval_every / per_chunk, max(first - per_chunk, 0.0)
 
 
-def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: int, steps: int) -> float:
-    """Agent-updates/s of the vmapped DDPG update on minibatches from a random full buffer."""
+def update_ceiling_program(config: Config, population: int, obs_dim: int, action_dim: int, steps: int):
+    """``run(key)``: ``steps`` vmapped DDPG updates on minibatches from a random full buffer."""
     trainer = make_train(config)
     pop = make_population(config, seeds=population)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
@@ -65,7 +65,7 @@ def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: in
     buffers = jax.jit(jax.vmap(fill))(jax.random.split(jax.random.key(0), population))
 
     @jax.jit
-    def run(agent, buffers, key):
+    def run_from(agent, buffers, key):
         def body(agent, k):
             def one(agent, buf, hp, k):
                 return update(agent, replay.sample(buf, k, config.batch_size), hp, actor, critic)
@@ -75,9 +75,15 @@ def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: in
 
         return jax.lax.scan(body, agent, jax.random.split(key, steps))
 
-    jax.block_until_ready(run(agent, buffers, jax.random.key(1)))
+    return lambda key: run_from(agent, buffers, key)
+
+
+def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: int, steps: int) -> float:
+    """Agent-updates/s of the vmapped DDPG update on minibatches from a random full buffer."""
+    run = update_ceiling_program(config, population, obs_dim, action_dim, steps)
+    jax.block_until_ready(run(jax.random.key(1)))
     t = time.perf_counter()
-    jax.block_until_ready(run(agent, buffers, jax.random.key(2)))
+    jax.block_until_ready(run(jax.random.key(2)))
     return population * steps / (time.perf_counter() - t)
 
 
