@@ -48,7 +48,7 @@ def breakdown(config: Config, population: int, steps: int) -> list[dict]:
     space = env.action_space(env_params)
     low, high = jnp.asarray(space.low, jnp.float32), jnp.asarray(space.high, jnp.float32)
     obs_dim, action_dim = members.obs.shape[-1], space.shape[0]
-    noise = make_noise(config.noise, action_dim, int(env_params.max_steps_in_episode))
+    noise = make_noise(config.noise, action_dim, int(env_params.max_steps_in_episode), config.num_envs)
     n = population * config.num_envs
 
     def act_and_noise(carry, key):

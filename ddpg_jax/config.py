@@ -121,7 +121,7 @@ class Config:
     ou_theta: float = _sweepable(0.25, "OU mean-reversion rate per step, in (0, 2)", lambda v: None if 0 < v < 2 else "must be in (0, 2)")
     ou_max_sigma: float = _sweepable(0.3, "OU noise scale at the start of the decay", _non_negative)
     ou_min_sigma: float = _sweepable(0.3, "OU noise scale after decay_period steps", _non_negative)
-    ou_decay_period: float = _sweepable(100_000.0, "steps over which OU sigma decays linearly from max to min", _positive)
+    ou_decay_period: float = _sweepable(100_000.0, "env steps (summed over envs, like total_steps) over which OU sigma decays linearly from max to min", _positive)
     gaussian_sigma: float = _sweepable(0.1, "std of Gaussian noise, and of coloured noise", _non_negative)
     epsilon: float = _sweepable(0.1, "probability of a uniformly random action (noise='epsilon')", _unit_closed)
     colour_beta: float = _sweepable(1.0, "coloured-noise exponent: PSD ~ 1/f^beta (0 white, 1 pink, 2 red)", lambda v: None if 0 <= v <= 4 else "must be in [0, 4]")

@@ -25,7 +25,7 @@ class NoiseState(NamedTuple):
     """Everything any process needs; a process leaves the fields it does not use alone."""
 
     ou: jax.Array  # [A] Ornstein-Uhlenbeck state x
-    steps: jax.Array  # () steps taken since training began (drives the OU sigma decay)
+    steps: jax.Array  # () the agent's env steps since training began, summed over its envs (drives the OU sigma decay)
     episode_noise: jax.Array  # [T, A] this episode's coloured-noise sequence
     episode_step: jax.Array  # () index into episode_noise
 
@@ -69,8 +69,13 @@ def coloured_noise(key: jax.Array, beta: jax.Array, length: int, action_dim: int
     return signal.T.astype(jnp.float32)
 
 
-def make_noise(kind: str, action_dim: int, episode_length: int) -> NoiseProcess:
-    """The noise process ``kind`` (one of ``config.NOISE_KINDS``) for actions of ``action_dim``."""
+def make_noise(kind: str, action_dim: int, episode_length: int, num_envs: int = 1) -> NoiseProcess:
+    """The noise process ``kind`` (one of ``config.NOISE_KINDS``) for actions of ``action_dim``.
+
+    ``num_envs`` is how many environments the agent steps together: each sample advances
+    the sigma schedule by that many steps, so that ``ou_decay_period`` counts env steps
+    summed over the agent's envs, as ``total_steps`` does.
+    """
     coloured_len = episode_length if kind == "coloured" else 1
 
     def init(key: jax.Array, hp: HParams) -> NoiseState:
@@ -107,7 +112,7 @@ def make_noise(kind: str, action_dim: int, episode_length: int) -> NoiseProcess:
             noisy = action
         else:
             raise ValueError(f"unknown noise kind {kind!r}")
-        state = state._replace(steps=state.steps + 1, episode_step=state.episode_step + 1)
+        state = state._replace(steps=state.steps + num_envs, episode_step=state.episode_step + 1)
         return jnp.clip(noisy, low, high), state
 
     return NoiseProcess(init=init, reset=reset, sample=sample)

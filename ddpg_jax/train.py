@@ -118,8 +118,8 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         config.hidden_sizes, config.activation, action_dim, tuple(map(float, low)), tuple(map(float, high)), config.layer_norm
     )
     critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
-    noise = make_noise(config.noise, action_dim, episode_steps)
     n_envs = config.num_envs
+    noise = make_noise(config.noise, action_dim, episode_steps, n_envs)
 
     def act(actor_params, obs):
         return actor_net.apply(actor_params, obs)

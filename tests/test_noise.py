@@ -54,6 +54,18 @@ def test_ou_starts_at_mu_and_resets_to_mu():
     assert int(state.steps) == 1  # the sigma schedule keeps counting across episodes
 
 
+def test_ou_sigma_schedule_counts_the_agents_env_steps_over_all_its_envs():
+    """With 4 envs per agent, each vectorised step is 4 env steps of the decay, as in total_steps."""
+    hp = Config(ou_max_sigma=0.9, ou_min_sigma=0.3, ou_decay_period=1000.0).hparams()
+    noise = make_noise("ou", 1, 1000, num_envs=4)
+    state = jax.vmap(noise.init, in_axes=(0, None))(jax.random.split(jax.random.key(0), 4), hp)
+    sample = jax.vmap(noise.sample, in_axes=(0, 0, None, 0, None, None))
+    for i in range(125):
+        _, state = sample(state, jax.random.split(jax.random.key(i + 1), 4), hp, jnp.zeros((4, 1)), LOW, HIGH)
+    np.testing.assert_allclose(state.steps, [500.0] * 4)
+    np.testing.assert_allclose(ou_sigma(hp, state.steps), [0.6] * 4, rtol=1e-6)  # halfway after 500 of 1000
+
+
 def test_ou_sigma_decays_linearly_then_stays():
     hp = Config(ou_max_sigma=0.9, ou_min_sigma=0.3, ou_decay_period=1000.0).hparams()
     steps = jnp.array([0.0, 250.0, 500.0, 1000.0, 5000.0])
