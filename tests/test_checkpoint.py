@@ -121,6 +121,14 @@ def stop_after(chunks: int):
     return progress, calls
 
 
+def assert_resumed_from(result: driver.RunResult, chunks_done: int):
+    """``result`` trained only the chunks after ``chunks_done`` of the 9 (it did not start over)."""
+    real_members = [3, 3, 2]  # per slice: the last slice's padding member does not count
+    remaining = range(chunks_done, 3 * CONFIG.num_chunks)
+    expected = sum(real_members[i // CONFIG.num_chunks] * CONFIG.eval_every for i in remaining)
+    assert result.timings["agent_steps_trained"] == expected
+
+
 def assert_same_results(a: driver.RunResult, b: driver.RunResult):
     for table in ("episodes", "evaluations", "losses"):
         ta, tb = getattr(a, table), getattr(b, table)
@@ -163,6 +171,7 @@ def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, population, trai
     resumed = driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, trainer=trainer)
     assert len(calls) == 3 * CONFIG.num_chunks - expected
     assert calls[0][1]["agent_steps_start"] == 3000 * expected
+    assert_resumed_from(resumed, expected)
     assert_same_results(resumed, uninterrupted)
 
 
@@ -179,6 +188,7 @@ def test_stop_fn_checkpoints_the_chunk_it_stops_after(tmp_path, population, trai
     meta = ckpt.load_checkpoint_meta(tmp_path)
     assert meta["slice"] * CONFIG.num_chunks + meta["chunks_done"] == 5  # not 3, the cadence's last
     resumed = driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer, stop_fn=lambda: False)
+    assert_resumed_from(resumed, 5)
     assert_same_results(resumed, uninterrupted)
 
 
@@ -199,7 +209,9 @@ def test_an_interrupted_checkpoint_write_keeps_the_last_good_one(tmp_path, popul
     monkeypatch.setattr(np, "savez", real_savez)
     assert ckpt.load_checkpoint_meta(tmp_path)["chunks_done"] == 2  # the second save, intact
     assert [p.name for p in tmp_path.iterdir()] == [ckpt.CHECKPOINT_FILE]
-    assert_same_results(driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer), uninterrupted)
+    resumed = driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
+    assert_resumed_from(resumed, 2)
+    assert_same_results(resumed, uninterrupted)
 
 
 @pytest.mark.slow

@@ -37,6 +37,11 @@ def write_config(directory: Path, text: str = TINY, name: str = "cfg.py") -> Pat
     return path
 
 
+def agent_steps_trained_after(chunks_done: int) -> int:
+    """What TINY trains when resumed after ``chunks_done`` of its 9 chunks (slices of 3, 3 and 2 real members)."""
+    return sum([3, 3, 2][i // 3] * 1000 for i in range(chunks_done, 9))
+
+
 def fails(argv, capsys, expected: str) -> str:
     """Run ``main(argv)``; assert exit 2 and one ``error:`` line containing ``expected``."""
     assert run.main([str(a) for a in argv]) == 2
@@ -205,6 +210,8 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
         assert (out / name).read_text() == (finished_run / name).read_text(), name
     jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
     assert len(json.loads((out / "config.json").read_text())["resumed"]) == 1
+    trained = json.loads((out / "timings.json").read_text())["agent_steps_trained"]
+    assert trained == agent_steps_trained_after(4)  # it did not start over
 
     fails(["--resume", out], capsys, "already complete")
 
@@ -217,6 +224,8 @@ def test_a_time_limit_stops_at_a_chunk_boundary_with_a_checkpoint(tmp_path, caps
     err = capsys.readouterr().err
     assert "1 of 9 chunks checkpointed" in err and f"--resume {out}" in err
     assert run.main(["--resume", str(out)]) == 0
+    trained = json.loads((out / "timings.json").read_text())["agent_steps_trained"]
+    assert trained == agent_steps_trained_after(1)  # it did not start over
     for name in ("episodes.csv", "eval.csv", "summary.csv"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
 

@@ -94,6 +94,7 @@ RESUME_SCRIPT = textwrap.dedent(
     else:
         result = run_population(cfg, pop, checkpoint_dir=ckpt_dir if mode == "resume" else None)
         print(json.dumps({"devices": jax.device_count(), "eval": result.evaluations["return"].tolist(),
+                          "trained": result.timings["agent_steps_trained"],
                           "actor": [float(np.asarray(x).sum()) for x in jax.tree.leaves(result.params["actor"])]}))
     """
 )
@@ -113,6 +114,7 @@ def test_resume_on_a_different_number_of_devices(tmp_path):
     resumed = _run_resume("resume", str(tmp_path), devices=1)
     straight = _run_resume("straight", str(tmp_path / "unused"), devices=1)
     assert resumed["devices"] == 1
+    assert resumed["trained"] == straight["trained"] * 2 // 3  # chunks 2 and 3 of 3: it did not start over
     assert len(resumed["eval"]) == len(straight["eval"]) == 3 * 3 * 2
     # Sharded and unsharded arithmetic agree to float rounding, not bit for bit.
     assert max(abs(a - b) for a, b in zip(resumed["eval"], straight["eval"])) < 1e-2
