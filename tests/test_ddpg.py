@@ -88,6 +88,9 @@ def test_update_by_hand():
     np.testing.assert_allclose(new.target_actor["w"], [0.1 * 0.51 + 0.9 * -1.0], rtol=1e-5)
     assert float(metrics.critic_loss) == pytest.approx((1.35**2 + 16.0) / 2, rel=1e-6)
     assert float(metrics.q_mean) == pytest.approx(1.0)
+    # The actor's loss is taken under the updated critic (u 0.9, v 2.1): Q(s, 0.5 s) = 0.9 s + 2.1 * 0.5 s
+    # = [1.95, 3.9], loss -2.925 (under the old critic it would be -3.0; the sign of the step is the same).
+    assert float(metrics.actor_loss) == pytest.approx(-2.925, rel=1e-6)
 
 
 def test_learning_rates_are_per_agent_under_vmap():

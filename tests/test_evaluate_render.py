@@ -64,14 +64,19 @@ def test_evaluate_cli_writes_tables_and_summary(run_dir, capsys):
 def test_evaluate_best_policy(run_dir):
     """--policy best evaluates each member's best-evaluation actor, beside its in-JAX best eval."""
     assert evaluate.main([str(run_dir), "--episodes", "1", "--policy", "best"]) == 0
-    df = pd.read_csv(run_dir / "gymnasium_eval_best.csv")
-    assert len(df) == 4
-    best = evaluate.summarise(df, run_dir, 90.0, "best")["in-JAX best eval"]
-    final = evaluate.summarise(df, run_dir, 90.0, "final")["in-JAX final eval"]
+    best_df = pd.read_csv(run_dir / "gymnasium_eval_best.csv").set_index("member")
+    final_df = evaluate.evaluate_run(run_dir, episodes=1).set_index("member")  # same seeds as the CLI's default
+    assert len(best_df) == 4
+    params = load_params(run_dir)
+    same_actor = [all(np.array_equal(a[m], b[m]) for a, b in zip(jax.tree.leaves(params["actor"]), jax.tree.leaves(params["best_actor"])))
+                  for m in range(4)]
+    assert not all(same_actor)  # some member's best evaluation was not its last: the two policies differ there
+    for m in range(4):  # deterministic policies on the same episodes: equal returns exactly when the actors are equal
+        assert (best_df.loc[m, "return"] == final_df.loc[m, "return"]) == same_actor[m], m
+    best = evaluate.summarise(best_df.reset_index(), run_dir, 90.0, "best")["in-JAX best eval"]
+    final = evaluate.summarise(final_df.reset_index(), run_dir, 90.0, "final")["in-JAX final eval"]
     assert np.all(best.to_numpy() >= final.to_numpy())
     assert "in-JAX best eval" in (run_dir / "gymnasium_summary_best.md").read_text()
-    params = load_params(run_dir)
-    assert jax.tree.structure(params["best_actor"]) == jax.tree.structure(params["actor"])
 
 
 def test_render_mountain_car_gif(run_dir, tmp_path):

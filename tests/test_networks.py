@@ -31,10 +31,35 @@ def test_layer_norm_makes_the_critic_invariant_to_the_first_layers_scale(layer_n
         assert jnp.allclose(q_scaled - bias, 100.0 * (q - bias), rtol=1e-3, atol=1e-5)
 
 
-def test_layer_norm_actor_stays_within_the_action_bounds():
-    actor = Actor((16, 16), "relu", 2, (-1.0, -2.0), (1.0, 2.0), layer_norm=True)
-    obs = 1e3 * jax.random.normal(jax.random.key(0), (64, 3))
+LOW, HIGH = (-2.0, 0.5), (1.0, 3.0)  # asymmetric bounds, so the rescale is seen
+
+
+def _output_layer(params, bias):
+    """Zero the last Dense layer's kernel and set its bias: the actor's pre-tanh output is ``bias``."""
+    def set_(path, leaf):
+        name = jax.tree_util.keystr(path)
+        if "Dense_2" not in name:
+            return leaf
+        return jnp.broadcast_to(jnp.asarray(bias, leaf.dtype), leaf.shape) if "bias" in name else jnp.zeros_like(leaf)
+    return jax.tree_util.tree_map_with_path(set_, params)
+
+
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_actor_maps_tanh_onto_the_action_bounds(layer_norm):
+    actor = Actor((16, 16), "relu", 2, LOW, HIGH, layer_norm)
+    obs = jax.random.normal(jax.random.key(0), (64, 3))
     params = actor.init(jax.random.key(1), obs)
-    a = actor.apply(params, obs)
-    assert a.shape == (64, 2)
-    assert bool(jnp.all(jnp.abs(a) <= jnp.array([1.0, 2.0])))
+    for pre_tanh, expected in [(0.0, (-0.5, 1.75)), (30.0, HIGH), (-30.0, LOW), (jnp.arctanh(0.5), (0.25, 2.375))]:
+        a = actor.apply(_output_layer(params, pre_tanh), obs)  # low + (tanh + 1) (high - low) / 2
+        assert jnp.allclose(a, jnp.array(expected), atol=1e-6), (pre_tanh, a[0])
+    a = actor.apply(params, 1e3 * obs)  # large inputs, trained-looking weights: still inside the bounds
+    assert bool(jnp.all((a >= jnp.array(LOW)) & (a <= jnp.array(HIGH))))
+
+
+@pytest.mark.parametrize("layer_norm", [False, True])
+def test_layer_norm_makes_the_actor_invariant_to_the_first_layers_scale(layer_norm):
+    actor = Actor((16, 16), "relu", 2, LOW, HIGH, layer_norm)
+    obs = jax.random.normal(jax.random.key(0), (64, 3))
+    params = actor.init(jax.random.key(1), obs)
+    a, a_scaled = actor.apply(params, obs), actor.apply(_scale_first_layer(params, 100.0), obs)
+    assert bool(jnp.allclose(a_scaled, a, rtol=1e-3, atol=1e-5)) == layer_norm
