@@ -114,7 +114,10 @@ def test_actions_are_clipped_to_bounds(kind):
     noise = make_noise(kind, 2, 50)
     state = noise.init(jax.random.key(0), hp)
     low, high = jnp.array([-1.0, -0.5]), jnp.array([1.0, 0.5])
-    outs = jax.vmap(lambda k: noise.sample(state, k, hp, jnp.array([0.9, -0.4]), low, high)[0])(
+    policy_action = jnp.array([1.3, -0.4])  # the first dimension outside its bounds, as a bad actor might give
+    outs = jax.vmap(lambda k: noise.sample(state, k, hp, policy_action, low, high)[0])(
         jax.random.split(jax.random.key(1), 1000)
     )
     assert np.all(np.asarray(outs) >= np.asarray(low)) and np.all(np.asarray(outs) <= np.asarray(high))
+    if kind == "none":
+        np.testing.assert_allclose(outs, np.broadcast_to([1.0, -0.4], outs.shape))

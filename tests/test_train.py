@@ -90,10 +90,42 @@ def test_train_in_one_program_equals_chunk_loop():
 
 
 @pytest.mark.parametrize("noise", ["gaussian", "epsilon", "coloured", "none"])
-def test_every_noise_kind_trains(noise):
+def test_every_noise_kind_runs_a_training_chunk(noise):
     cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300)
     _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=2))
     assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
+
+
+def _lag1(x):
+    x = x - x.mean()
+    return float(np.mean(x[:-1] * x[1:]) / np.mean(x * x))
+
+
+@pytest.mark.parametrize("noise", ["ou", "gaussian", "epsilon", "coloured", "none"])
+def test_the_trainer_acts_with_its_noise_process(noise):
+    """Stored actions minus the (untrained) actor's: the process's own statistics, and resets at episode ends."""
+    cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300, learning_starts=10_000, max_episode_steps=100,
+                       ou_theta=0.15, ou_max_sigma=0.1, ou_min_sigma=0.1, ou_mu=0.0, gaussian_sigma=0.2, epsilon=0.3)
+    trainer = make_train(cfg)
+    state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
+    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)  # no update ran: the actor that acted
+    data = jax.tree.map(lambda x: np.asarray(x[0, :300]), state.members.buffer.data)
+    extra = (data.action - np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs)))[:, 0]
+    if noise == "none":
+        np.testing.assert_allclose(extra, 0.0, atol=1e-6)
+    elif noise == "gaussian":  # white, with the configured std
+        assert extra.std() == pytest.approx(0.2, rel=0.15) and abs(_lag1(extra)) < 0.2
+    elif noise == "epsilon":  # the policy's action, or with probability 0.3 a random one
+        assert np.mean(np.abs(extra) < 1e-6) == pytest.approx(0.7, abs=0.08)
+    elif noise == "ou":  # x += theta (mu - x) + sigma N: lag-1 autocorrelation 1 - theta within an episode
+        assert _lag1(extra) == pytest.approx(0.85, abs=0.12)
+    elif noise == "coloured":  # pink: strongly correlated from step to step, unlike white noise
+        assert _lag1(extra) > 0.5
+    n = state.members.noise
+    assert float(n.steps[0, 0]) == 300  # the schedule counts every env step
+    assert int(n.episode_step[0, 0]) == 0  # three 100-step episodes: the third just ended and reset it
+    if noise == "ou":
+        np.testing.assert_allclose(np.asarray(n.ou[0, 0]), 0.0)  # reset to mu at the episode end
 
 
 def test_random_warmup_actions_are_uniform():
