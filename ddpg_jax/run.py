@@ -224,8 +224,18 @@ def default_run_dir(name: str) -> Path:
 
 
 def check_out_dir(run_dir: Path, force: bool) -> None:
-    """An existing directory may only be replaced with --force, and only if it is a run or empty."""
+    """An existing directory may only be replaced with --force, and only if it is a run or empty.
+
+    A new one must be creatable: its nearest existing ancestor is a directory we may write in.
+    """
     if not run_dir.exists():
+        ancestor = run_dir.absolute().parent
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise UsageError(f"cannot create run directory {str(run_dir)!r}: {str(ancestor)!r} is not a directory")
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            raise UsageError(f"cannot create run directory {str(run_dir)!r}: no permission to write in {str(ancestor)!r}")
         return
     if not run_dir.is_dir():
         raise UsageError(f"{str(run_dir)!r} exists and is not a directory")

@@ -70,6 +70,7 @@ BAD_SETS = [
     (["--seeds", "two"], "invalid int value: 'two'"),
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--time-limit", "0"], "--time-limit must be > 0 seconds"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1, got 0"),
     (["--time-limit", "60", "--distributed"], "--time-limit cannot be used with --distributed"),
 ]
 
@@ -119,6 +120,13 @@ def test_existing_run_directory(tmp_path, capsys):
     fails([write_config(tmp_path), "--out", out], capsys, "already exists; pass --force")
     fails([write_config(tmp_path), "--out", out, "--force"], capsys, "is not a run directory; refusing to delete it")
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
+def test_out_must_be_a_directory_we_can_create(tmp_path, capsys):
+    config = write_config(tmp_path)
+    fails([config, "--out", config], capsys, "exists and is not a directory")
+    fails([config, "--out", config / "run" / "deeper"], capsys, "cannot create run directory")
+    assert config.read_text() == TINY
 
 
 def test_bad_resume(tmp_path, capsys):
@@ -228,6 +236,21 @@ def test_a_time_limit_stops_at_a_chunk_boundary_with_a_checkpoint(tmp_path, caps
     assert trained == agent_steps_trained_after(1)  # it did not start over
     for name in ("episodes.csv", "eval.csv", "summary.csv"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
+
+
+@pytest.mark.slow
+def test_force_replaces_a_run_and_a_corrupt_checkpoint_is_an_error(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text('{"an": "older run"}')
+    (out / "summary.csv").write_text("stale")
+    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--force", "--time-limit", "1e-6"]) == 130
+    assert not (out / "summary.csv").exists()  # the older run is gone, not mixed with the new one
+    assert json.loads((out / "config.json").read_text())["config"]["total_steps"] == 3000
+    (out / checkpoint.CHECKPOINT_FILE).write_bytes(b"PK\x03\x04 not a whole archive")
+    capsys.readouterr()
+    fails(["--resume", out], capsys, "checkpoint")
+    assert (out / checkpoint.CHECKPOINT_FILE).read_bytes().startswith(b"PK\x03\x04 not")  # left for the user to inspect
 
 
 def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
