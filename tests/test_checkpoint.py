@@ -156,6 +156,25 @@ def test_records_cover_every_real_member_and_chunk(uninterrupted, population):
 
 
 @pytest.mark.slow
+def test_slices_give_the_results_of_one_whole_population(population, uninterrupted):
+    """8 members in slices of 3 (the last padded) against all 8 in one program: members are independent.
+
+    The two programs batch the members differently, so float rounding differs a little and
+    training amplifies it over chunks; the first chunk's records agree to rounding, which a
+    member trained with another member's seed or hyperparameters would not.
+    """
+    whole = driver.run_population(CONFIG.replace(members_per_chunk=8), population)
+    for table in ("evaluations", "episodes"):
+        a, b = getattr(uninterrupted, table), getattr(whole, table)
+        order_a, order_b = (np.lexsort((t["step"], t["member"])) for t in (a, b))  # rows come slice by slice in a
+        np.testing.assert_array_equal(a["member"][order_a], b["member"][order_b])
+        np.testing.assert_array_equal(a["step"][order_a], b["step"][order_b])
+        first = a["step"][order_a] <= CONFIG.eval_every
+        np.testing.assert_allclose(a["return"][order_a][first], b["return"][order_b][first], rtol=1e-3, atol=1e-4, err_msg=table)
+        np.testing.assert_allclose(a["return"][order_a], b["return"][order_b], atol=0.2, err_msg=table)  # drift, not a mix-up
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_at, every", [(4, 1), (5, 2)])
 def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, population, trainer, uninterrupted, stop_at, every):
     progress, calls = stop_after(stop_at)

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scipy.stats
 from gymnax.environments.classic_control.continuous_mountain_car import ContinuousMountainCar
 
 from envs.mountain_car import EnvState, MountainCarContinuous
@@ -142,6 +143,10 @@ def test_reset_distribution():
     assert abs(pos.mean() + 0.5) < 0.005
     assert abs(pos.std() - 0.2 / np.sqrt(12)) < 0.003
     assert np.all(np.asarray(state.velocity) == 0)
+    # Against Gymnasium's own resets (2000 seeds): the same distribution (two-sample KS test).
+    genv = _gym_env()
+    gym_pos = np.array([genv.reset(seed=seed)[0][0] for seed in range(2000)])
+    assert scipy.stats.ks_2samp(pos, gym_pos).pvalue > 1e-3
 
 
 def test_truncation_is_reported_separately_and_auto_resets():

@@ -63,3 +63,17 @@ def test_layer_norm_makes_the_actor_invariant_to_the_first_layers_scale(layer_no
     params = actor.init(jax.random.key(1), obs)
     a, a_scaled = actor.apply(params, obs), actor.apply(_scale_first_layer(params, 100.0), obs)
     assert bool(jnp.allclose(a_scaled, a, rtol=1e-3, atol=1e-5)) == layer_norm
+
+
+def test_activations_are_the_named_functions():
+    """The same parameters under relu, leaky_relu and tanh: each hidden layer applies its function."""
+    obs = jax.random.normal(jax.random.key(0), (32, 3))
+    nets = {name: Critic((8,), name) for name in ("relu", "leaky_relu", "tanh")}
+    params = nets["relu"].init(jax.random.key(1), obs, obs[:, :2])
+    x = jnp.concatenate([obs, obs[:, :2]], axis=-1)
+    dense = params["params"]["MLP_0"]
+    pre = x @ dense["Dense_0"]["kernel"] + dense["Dense_0"]["bias"]
+    assert bool(jnp.any(pre < 0))  # so relu and leaky_relu differ
+    for name, fn in {"relu": jax.nn.relu, "leaky_relu": lambda z: jax.nn.leaky_relu(z, 0.01), "tanh": jnp.tanh}.items():
+        expected = (fn(pre) @ dense["Dense_1"]["kernel"] + dense["Dense_1"]["bias"])[:, 0]
+        assert jnp.allclose(nets[name].apply(params, obs, obs[:, :2]), expected, atol=1e-5), name

@@ -436,6 +436,14 @@ def test_reset_distribution(brax64):
         assert scipy.stats.kstest(column, scipy.stats.uniform(-scale, 2 * scale).cdf).pvalue > 1e-3
     corr = np.corrcoef(noise.T) - np.eye(10)
     assert np.abs(corr).max() < 0.1  # qpos and qvel noise (and coordinates) independent
+    # Against Gymnasium's own resets (1000 seeds): the same distribution per coordinate (two-sample KS).
+    g = gymnasium.make("Swimmer-v5").unwrapped
+    gym_noise = []
+    for seed in range(1000):
+        g.reset(seed=seed)
+        gym_noise.append(np.concatenate([g.data.qpos - g.init_qpos, g.data.qvel - g.init_qvel]))
+    for ours, theirs in zip(noise.T, np.asarray(gym_noise).T):
+        assert scipy.stats.ks_2samp(ours, theirs).pvalue > 1e-4  # 10 tests: 1e-3 overall
     # forward() ran: body positions and velocities are CPU MuJoCo's for the drawn state.
     for s in states[:4]:
         d = cpu_data(env.mj_model, s.pipeline_state.qpos, s.pipeline_state.qvel)

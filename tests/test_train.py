@@ -128,6 +128,26 @@ def test_the_trainer_acts_with_its_noise_process(noise):
         np.testing.assert_allclose(np.asarray(n.ou[0, 0]), 0.0)  # reset to mu at the episode end
 
 
+def test_updates_per_step_and_learning_starts_count_the_updates():
+    """2 envs, 150 vectorised steps, learning_starts 100: the first update comes at the step that
+    stores transitions 99 and 100 (step 49, counting from 0), so steps 49..149 update, 3 times each."""
+    cfg = TINY.replace(num_envs=2, total_steps=300, eval_every=300, learning_starts=100, updates_per_step=3)
+    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
+    agent = state.members.agent
+    assert int(agent.critic_opt.count[0]) == int(agent.actor_opt.count[0]) == 3 * 101
+
+
+def test_the_policy_takes_over_when_random_warmup_ends():
+    cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
+    trainer = make_train(cfg)
+    state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
+    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)  # never updated
+    data = jax.tree.map(lambda x: np.asarray(x[0, :200]), state.members.buffer.data)
+    policy = np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs))
+    np.testing.assert_allclose(data.action[120:], policy[120:], atol=1e-6)  # the actor's own actions from step 120
+    assert np.all(np.abs(data.action[:120] - policy[:120]) > 1e-4)  # before it, random ones
+
+
 def test_random_warmup_actions_are_uniform():
     cfg = TINY.replace(total_steps=300, eval_every=300, random_steps=300, learning_starts=10_000, noise="none")
     state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
