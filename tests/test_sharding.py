@@ -119,3 +119,25 @@ def test_resume_on_a_different_number_of_devices(tmp_path):
     # Sharded and unsharded arithmetic agree to float rounding, not bit for bit.
     assert max(abs(a - b) for a, b in zip(resumed["eval"], straight["eval"])) < 1e-2
     assert max(abs(a - b) for a, b in zip(resumed["actor"], straight["actor"])) < 1e-3
+
+
+def test_initialize_distributed_reads_the_environment_and_arguments_win(monkeypatch):
+    import jax
+
+    from ddpg_jax import sharding
+
+    seen = []
+    monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: seen.append(kw))
+    monkeypatch.setenv("DDPG_JAX_COORDINATOR", "10.0.0.1:1234")
+    monkeypatch.setenv("DDPG_JAX_NUM_PROCESSES", "4")
+    monkeypatch.setenv("DDPG_JAX_PROCESS_ID", "2")
+    sharding.initialize_distributed()
+    sharding.initialize_distributed("10.0.0.9:99", num_processes=2, process_id=0)
+    for name in ("DDPG_JAX_COORDINATOR", "DDPG_JAX_NUM_PROCESSES", "DDPG_JAX_PROCESS_ID"):
+        monkeypatch.delenv(name)
+    sharding.initialize_distributed()  # nothing set: jax detects SLURM / Open MPI / TPU itself
+    assert seen == [
+        {"coordinator_address": "10.0.0.1:1234", "num_processes": 4, "process_id": 2},
+        {"coordinator_address": "10.0.0.9:99", "num_processes": 2, "process_id": 0},
+        {"coordinator_address": None, "num_processes": None, "process_id": None},
+    ]
