@@ -79,6 +79,22 @@ def test_evaluate_best_policy(run_dir):
     assert "in-JAX best eval" in (run_dir / "gymnasium_summary_best.md").read_text()
 
 
+def test_evaluate_refuses_zero_episodes(run_dir, capsys):
+    assert evaluate.main([str(run_dir), "--episodes", "0"]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err
+
+
+def test_render_best_policy_rolls_out_the_best_actor(run_dir, tmp_path):
+    spec, _ = read_run_dir(run_dir)
+    params = load_params(run_dir)
+    member = next(m for m in range(4) if not all(
+        np.array_equal(a[m], b[m]) for a, b in zip(jax.tree.leaves(params["actor"]), jax.tree.leaves(params["best_actor"]))))
+    totals = {policy: render.render_member(run_dir, member, tmp_path / f"{policy}.gif", steps=60, every=30, policy=policy)[1]
+              for policy in ("final", "best")}
+    _, best_total = render.rollout(make_train(spec.config), jax.tree.map(lambda x: np.asarray(x)[member], params["best_actor"]), 60, 0)
+    assert totals["best"] == pytest.approx(best_total) and totals["best"] != totals["final"]
+
+
 def test_render_mountain_car_gif(run_dir, tmp_path):
     from PIL import Image
 
