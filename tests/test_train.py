@@ -217,3 +217,35 @@ def test_best_actor_is_the_actor_of_the_best_evaluation():
     for p in range(pop.size):
         want = jax.tree.map(lambda x: x[p], actors[best[p]])
         jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[p], b), kept, want)
+
+
+def test_brax_adapter_reports_termination_and_truncation_apart():
+    """A Brax env whose own ``done`` fires at its 3rd step: terminated there; the time limit (5) truncates."""
+    from brax.envs.base import State
+
+    from envs.brax_adapter import BraxToGymnax
+
+    class CountToThree:
+        observation_size, action_size = 1, 1
+
+        def reset(self, rng):
+            return State(pipeline_state=None, obs=jnp.zeros(1), reward=jnp.float32(0), done=jnp.float32(0))
+
+        def step(self, state, action):
+            obs = state.obs + 1.0
+            return state.replace(obs=obs, reward=jnp.float32(1), done=(obs[0] >= 3).astype(jnp.float32))
+
+    env = BraxToGymnax(CountToThree(), max_steps_in_episode=5)
+    params = env.default_params
+    _, state = env.reset(jax.random.key(0), params)
+    flags = []
+    for i in range(3):
+        obs, state, reward, terminated, truncated, info = env.step(jax.random.key(i), state, jnp.zeros(1), params)
+        flags.append((bool(terminated), bool(truncated), float(info["final_observation"][0]), float(obs[0])))
+    assert flags == [(False, False, 1.0, 1.0), (False, False, 2.0, 2.0), (True, False, 3.0, 0.0)]  # reset after done
+
+    short_limit = params.replace(max_steps_in_episode=2)  # now the time limit comes first
+    _, state = env.reset(jax.random.key(0), short_limit)
+    for i in range(2):
+        obs, state, _, terminated, truncated, info = env.step(jax.random.key(i), state, jnp.zeros(1), short_limit)
+    assert (bool(terminated), bool(truncated), float(info["final_observation"][0]), float(obs[0])) == (False, True, 2.0, 0.0)
