@@ -47,9 +47,9 @@ from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E
 def build_program(name: str, config: Config, population: int, steps: int):
     """A zero-argument function that runs the program once and blocks on its result."""
     if name == "update":
-        trainer = make_train(config)
-        obs_dim = trainer.env.observation_space(trainer.env_params).shape[0]
-        action_dim = trainer.env.action_space(trainer.env_params).shape[0]
+        env, params = envs.make(config.env)
+        obs_dim = env.observation_space(params).shape[0]
+        action_dim = env.action_space(params).shape[0]
         run = update_ceiling_program(config, population, obs_dim, action_dim, steps)
         keys = iter(jax.random.split(jax.random.key(0), 1000))
         return lambda: jax.block_until_ready(run(next(keys)))
