@@ -61,15 +61,19 @@ def test_evaluate_cli_writes_tables_and_summary(run_dir, capsys):
     assert "member 9 does not exist" in capsys.readouterr().err
 
 
+def _best_actor_is_final(params) -> list[bool]:
+    """Per member: is the actor of its best in-JAX evaluation the final actor?"""
+    final, best = jax.tree.leaves(params["actor"]), jax.tree.leaves(params["best_actor"])
+    return [all(np.array_equal(a[m], b[m]) for a, b in zip(final, best)) for m in range(final[0].shape[0])]
+
+
 def test_evaluate_best_policy(run_dir):
     """--policy best evaluates each member's best-evaluation actor, beside its in-JAX best eval."""
     assert evaluate.main([str(run_dir), "--episodes", "1", "--policy", "best"]) == 0
     best_df = pd.read_csv(run_dir / "gymnasium_eval_best.csv").set_index("member")
     final_df = evaluate.evaluate_run(run_dir, episodes=1).set_index("member")  # same seeds as the CLI's default
     assert len(best_df) == 4
-    params = load_params(run_dir)
-    same_actor = [all(np.array_equal(a[m], b[m]) for a, b in zip(jax.tree.leaves(params["actor"]), jax.tree.leaves(params["best_actor"])))
-                  for m in range(4)]
+    same_actor = _best_actor_is_final(load_params(run_dir))
     assert not all(same_actor)  # some member's best evaluation was not its last: the two policies differ there
     for m in range(4):  # deterministic policies on the same episodes: equal returns exactly when the actors are equal
         assert (best_df.loc[m, "return"] == final_df.loc[m, "return"]) == same_actor[m], m
@@ -87,8 +91,7 @@ def test_evaluate_refuses_zero_episodes(run_dir, capsys):
 def test_render_best_policy_rolls_out_the_best_actor(run_dir, tmp_path):
     spec, _ = read_run_dir(run_dir)
     params = load_params(run_dir)
-    member = next(m for m in range(4) if not all(
-        np.array_equal(a[m], b[m]) for a, b in zip(jax.tree.leaves(params["actor"]), jax.tree.leaves(params["best_actor"]))))
+    member = _best_actor_is_final(params).index(False)
     totals = {policy: render.render_member(run_dir, member, tmp_path / f"{policy}.gif", steps=60, every=30, policy=policy)[1]
               for policy in ("final", "best")}
     _, best_total = render.rollout(make_train(spec.config), jax.tree.map(lambda x: np.asarray(x)[member], params["best_actor"]), 60, 0)

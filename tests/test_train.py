@@ -96,6 +96,16 @@ def test_every_noise_kind_runs_a_training_chunk(noise):
     assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
 
 
+def _stored_and_policy_actions(trainer, state, steps: int):
+    """Member 0's first ``steps`` stored actions, and its actor's own actions on the same observations.
+
+    Only meaningful when no update ran (``learning_starts`` past the run): then that actor is the one that acted.
+    """
+    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)
+    data = jax.tree.map(lambda x: np.asarray(x[0, :steps]), state.members.buffer.data)
+    return data.action, np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs))
+
+
 def _lag1(x):
     x = x - x.mean()
     return float(np.mean(x[:-1] * x[1:]) / np.mean(x * x))
@@ -108,9 +118,8 @@ def test_the_trainer_acts_with_its_noise_process(noise):
                        ou_theta=0.15, ou_max_sigma=0.1, ou_min_sigma=0.1, ou_mu=0.0, gaussian_sigma=0.2, epsilon=0.3)
     trainer = make_train(cfg)
     state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
-    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)  # no update ran: the actor that acted
-    data = jax.tree.map(lambda x: np.asarray(x[0, :300]), state.members.buffer.data)
-    extra = (data.action - np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs)))[:, 0]
+    stored, policy = _stored_and_policy_actions(trainer, state, 300)
+    extra = (stored - policy)[:, 0]
     if noise == "none":
         np.testing.assert_allclose(extra, 0.0, atol=1e-6)
     elif noise == "gaussian":  # white, with the configured std
@@ -141,11 +150,9 @@ def test_the_policy_takes_over_when_random_warmup_ends():
     cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
     trainer = make_train(cfg)
     state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
-    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)  # never updated
-    data = jax.tree.map(lambda x: np.asarray(x[0, :200]), state.members.buffer.data)
-    policy = np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs))
-    np.testing.assert_allclose(data.action[120:], policy[120:], atol=1e-6)  # the actor's own actions from step 120
-    assert np.all(np.abs(data.action[:120] - policy[:120]) > 1e-4)  # before it, random ones
+    stored, policy = _stored_and_policy_actions(trainer, state, 200)
+    np.testing.assert_allclose(stored[120:], policy[120:], atol=1e-6)  # the actor's own actions from step 120
+    assert np.all(np.abs(stored[:120] - policy[:120]) > 1e-4)  # before it, random ones
 
 
 def test_random_warmup_actions_are_uniform():
