@@ -1,4 +1,4 @@
-"""Gymnasium's ``Swimmer-v5`` on MuJoCo MJX, step for step as Gymnasium's.
+"""Gymnasium's ``Swimmer-v5``, step for step as Gymnasium's, on two physics engines.
 
 Gymnasium's reference is ``gymnasium/envs/mujoco/swimmer_v5.py`` on top of
 ``mujoco_env.py``, wrapped in ``TimeLimit(max_episode_steps=1000)``. Per env step:
@@ -15,32 +15,30 @@ and a reset draws ``qpos = init_qpos + U(-0.1, 0.1)``, ``qvel = init_qvel + U(-0
 
 Physics
 -------
-The model is ``envs/assets/swimmer.xml``, Gymnasium's file vendored unmodified. It
-asks for the RK4 integrator and for fluid forces (``density=4000``,
-``viscosity=0.1``) with the default *inertia-box* fluid model, which is what
-makes the swimmer swim. The MJX JAX backend (mujoco-mjx 3.x) implements both:
+The model is ``envs/assets/swimmer.xml``, Gymnasium's file vendored unmodified: RK4, fluid
+forces (``density=4000``, ``viscosity=0.1``, the default *inertia-box* model, which is
+what makes the swimmer swim), two motor hinges limited to +-100 degrees. ``physics``
+picks the engine that steps it; everything else (reset, reward, observation, info, the
+gymnax and Brax faces) is shared.
 
-* ``mjx.step`` dispatches ``integrator="RK4"`` to ``forward.rungekutta4``, the
-  same Butcher tableau and the same ``mj_advance`` as C MuJoCo's ``mj_RungeKutta``;
-* ``passive.passive`` adds ``_inertia_box_fluid_model`` (viscous Stokes terms
-  plus quadratic drag on the equivalent inertia box), as C's
-  ``mj_inertiaBoxFluidModel``;
-* ``fwd_actuation`` clamps ``ctrl`` to ``actuator_ctrlrange`` when
-  ``ctrllimited``, as C does, so the raw action is passed as ``ctrl``;
-* the two motor-joint limits (+-100 degrees) go through MJX's Newton solver.
+* ``"closed_form"`` (the default): :mod:`envs.planar_chain`, MuJoCo's equations for this
+  planar chain written out in scalar arithmetic, every constant read from the compiled
+  ``MjModel``, the joint limits solved exactly. A whole env step is a few fused kernels,
+  so a Swimmer costs about what a MountainCar costs. The state is :class:`ChainData`
+  (``qpos``, ``qvel``). Its models are the planar chains that
+  :func:`envs.planar_chain.validate_chain_model` accepts.
+* ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
+  is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
+  ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
+  inertia-box fluid model, ``fwd_actuation`` clamps ``ctrl``, the limits go through MJX's
+  Newton solver. What MJX gets wrong *silently* is the other fluid model: it ignores
+  ``geom_fluid`` and always uses the inertia box, so :func:`validate_model` refuses a geom
+  with ``fluidshape="ellipsoid"``, and a model whose integrator is not RK4. It is pinned
+  to MJX's JAX backend (``impl="jax"``), which the parity tests cover.
 
-``tests/test_swimmer.py`` checks all of this against CPU ``mujoco.mj_step`` and
-``gymnasium.make("Swimmer-v5")`` in float64: states agree to ~1e-14 per step and
-~1e-12 after 200 steps, so no
-piece of the physics had to be re-implemented here. What MJX does get wrong
-*silently* is the other fluid model: it ignores ``geom_fluid`` and always uses
-the inertia box, so a geom with ``fluidshape="ellipsoid"`` would give different
-forces with no error. :func:`validate_model` refuses such a model, and a model
-whose integrator is not RK4 (Swimmer's dynamics and the parity tests assume it).
-
-The implementation is pinned to MJX's JAX backend (``impl="jax"``): the checks
-above are about that code, and on a GPU with Warp installed MJX could otherwise
-pick its Warp backend.
+``tests/test_swimmer.py`` checks both against CPU ``mujoco.mj_step`` and
+``gymnasium.make("Swimmer-v5")`` in float64, and measures their float32 drift side by side;
+``benchmarks/env_throughput.py`` times both against Gymnasium.
 
 Two front ends share one implementation of the math (:class:`Swimmer`'s
 ``reset_data`` / ``physics_step`` / ``obs_from_data``):
@@ -50,13 +48,14 @@ Two front ends share one implementation of the math (:class:`Swimmer`'s
 * :class:`SwimmerBrax`, a ``brax.envs.base.Env`` registered as
   ``"ddpg_jax_swimmer"`` in brax's environment registry.
 
-Precision follows JAX: float32 by default, float64 under ``jax_enable_x64``. The
-MJX model is put on the device when the environment is built, in the precision
-active then, and the environment refuses to be traced in the other one (mixing
-a float64 model with float32 data, or the reverse, silently changes precision).
-With JAX 0.10.2, tracing MJX in one precision after the other in the same process
-also needs ``jax.clear_caches()`` in between: a JAX tracing cache misses the x64
-flag and the second trace fails to lower (``func.call op operand type mismatch``).
+Precision follows JAX: float32 by default, float64 under ``jax_enable_x64``. The closed
+form computes in the precision of its inputs. The MJX model is put on the device when
+the environment is built, in the precision active then, and that environment refuses to
+be traced in the other one (mixing a float64 model with float32 data, or the reverse,
+silently changes precision). With JAX 0.10.2, tracing MJX in one precision after the
+other in the same process also needs ``jax.clear_caches()`` in between: a JAX tracing
+cache misses the x64 flag and the second trace fails to lower (``func.call op operand
+type mismatch``).
 """
 
 from __future__ import annotations
@@ -74,8 +73,13 @@ from flax import struct
 from gymnax.environments import environment, spaces
 from mujoco import mjx
 
+from envs import planar_chain
+
 DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "swimmer.xml")
 """Path of the vendored, unmodified Gymnasium ``swimmer.xml``."""
+
+PHYSICS = ("closed_form", "mjx")
+"""The engines a :class:`Swimmer` can step with (see the module docstring)."""
 
 
 def validate_model(model: mujoco.MjModel) -> None:
@@ -105,10 +109,18 @@ def validate_model(model: mujoco.MjModel) -> None:
 
 
 @struct.dataclass
-class EnvState(environment.EnvState):
-    """The MJX physics state and the number of env steps taken in the episode."""
+class ChainData:
+    """The closed-form physics state: MuJoCo's ``qpos`` and ``qvel`` (all an RK4 step needs)."""
 
-    data: mjx.Data
+    qpos: jax.Array
+    qvel: jax.Array
+
+
+@struct.dataclass
+class EnvState(environment.EnvState):
+    """The physics state (:class:`ChainData` or ``mjx.Data``) and the env steps taken in the episode."""
+
+    data: Any
     time: jax.Array
 
 
@@ -120,9 +132,15 @@ class EnvParams(environment.EnvParams):
 
 
 class Swimmer(environment.Environment[EnvState, EnvParams]):
-    """Gymnasium's ``Swimmer-v5`` as a pure-functional gymnax environment on MJX.
+    """Gymnasium's ``Swimmer-v5`` as a pure-functional gymnax environment.
 
     Args:
+        physics: ``"closed_form"`` (:mod:`envs.planar_chain`, the fast exact path for
+            planar chains) or ``"mjx"`` (MuJoCo MJX, for any model).
+        unroll: closed form only: trace the frame skip and RK4 stages as straight-line
+            code (True: the fewest kernels, what a GPU wants) or as loops over one copy of
+            the dynamics (False: quick to compile, and the faster on a CPU). ``None``
+            picks by JAX's default backend when the step is traced.
         xml_file: MJCF model; defaults to the vendored Gymnasium ``swimmer.xml``.
         frame_skip: MuJoCo steps per env step (``dt = frame_skip * timestep``).
         forward_reward_weight: weight of the forward velocity in the reward.
@@ -142,10 +160,16 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         ctrl_cost_weight: float = 1e-4,
         reset_noise_scale: float = 0.1,
         exclude_current_positions_from_observation: bool = True,
+        physics: str = "closed_form",
+        unroll: bool | None = None,
     ):
         super().__init__()
         if int(frame_skip) < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
+        if physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+        self.physics = physics
+        self.unroll = unroll
         self.xml_file = str(xml_file)
         self.frame_skip = int(frame_skip)
         self.forward_reward_weight = float(forward_reward_weight)
@@ -155,8 +179,11 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
 
         self.mj_model = mujoco.MjModel.from_xml_path(self.xml_file)
         validate_model(self.mj_model)
-        self.x64 = bool(jax.config.jax_enable_x64)
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        if physics == "closed_form":
+            self.chain = planar_chain.chain_from_model(self.mj_model)
+        else:
+            self.x64 = bool(jax.config.jax_enable_x64)
+            self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         # Gymnasium: init_qpos/init_qvel are the state of a fresh MjData (qpos0, 0).
         data = mujoco.MjData(self.mj_model)
         self.init_qpos = data.qpos.copy()
@@ -170,19 +197,22 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
     # gymnax front end (step_env/reset_env) and the brax one (SwimmerBrax).
 
     def _check_precision(self) -> None:
-        if bool(jax.config.jax_enable_x64) != self.x64:
+        if self.physics == "mjx" and bool(jax.config.jax_enable_x64) != self.x64:
             built = "float64 (jax_enable_x64 on)" if self.x64 else "float32 (jax_enable_x64 off)"
             raise RuntimeError(
                 f"this Swimmer's MJX model was built in {built} and must be used in the "
                 "same precision; build a new Swimmer after changing jax_enable_x64."
             )
 
-    def reset_data(self, key: jax.Array) -> mjx.Data:
+    def reset_data(self, key: jax.Array):
         """Gymnasium's ``reset_model``: uniform noise on qpos and qvel, then ``mj_forward``."""
         self._check_precision()
         key_qpos, key_qvel = jax.random.split(key)
-        data = mjx.make_data(self.mj_model, impl="jax")
-        dtype = data.qpos.dtype
+        dtype = jnp.zeros(()).dtype  # float32, or float64 under jax_enable_x64
+        data = ChainData(jnp.zeros(self.mj_model.nq, dtype), jnp.zeros(self.mj_model.nv, dtype))
+        if self.physics == "mjx":
+            data = mjx.make_data(self.mj_model, impl="jax")
+            dtype = data.qpos.dtype
         lo, hi = -self.reset_noise_scale, self.reset_noise_scale
         qpos = jnp.asarray(self.init_qpos, dtype) + jax.random.uniform(
             key_qpos, (self.mj_model.nq,), dtype, minval=lo, maxval=hi
@@ -192,31 +222,39 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         )
         return self.set_state(data, qpos, qvel)
 
-    def set_state(self, data: mjx.Data, qpos: jax.Array, qvel: jax.Array) -> mjx.Data:
-        """Gymnasium's ``MujocoEnv.set_state``: write qpos/qvel, then ``mj_forward``."""
+    def set_state(self, data, qpos: jax.Array, qvel: jax.Array):
+        """Gymnasium's ``MujocoEnv.set_state``: write qpos/qvel, then ``mj_forward``.
+
+        ``mj_forward`` changes neither, so the closed-form state is the pair itself.
+        """
         self._check_precision()
         dtype = data.qpos.dtype
         data = data.replace(qpos=jnp.asarray(qpos, dtype), qvel=jnp.asarray(qvel, dtype))
-        return mjx.forward(self.mjx_model, data)
+        return data if self.physics == "closed_form" else mjx.forward(self.mjx_model, data)
 
-    def obs_from_data(self, data: mjx.Data) -> jax.Array:
+    def obs_from_data(self, data) -> jax.Array:
         """``concat(qpos[2:], qvel)``, or ``concat(qpos, qvel)`` with the positions."""
         qpos = data.qpos[2:] if self.exclude_current_positions_from_observation else data.qpos
         return jnp.concatenate([qpos, data.qvel])
 
-    def physics_step(self, data: mjx.Data, action: jax.Array) -> tuple[mjx.Data, jax.Array, dict[str, jax.Array]]:
-        """One env step: ``frame_skip`` MJX steps with ``ctrl = action``, reward and info.
+    def physics_step(self, data, action: jax.Array) -> tuple[Any, jax.Array, dict[str, jax.Array]]:
+        """One env step: ``frame_skip`` MuJoCo steps with ``ctrl = action``, reward and info.
 
-        The raw action goes into ``ctrl`` (MJX clamps it to ``ctrlrange`` inside the
-        physics, as MuJoCo does) and into the control cost, as in Gymnasium.
+        The raw action goes into ``ctrl`` (the physics clamps it to ``ctrlrange``, as
+        MuJoCo does) and into the control cost, as in Gymnasium.
         """
         self._check_precision()
-        action = jnp.asarray(action, data.ctrl.dtype).reshape(data.ctrl.shape)
+        action = jnp.asarray(action, data.qpos.dtype).reshape((self.mj_model.nu,))
         xy_before = data.qpos[:2]
-        data = data.replace(ctrl=action)
-        # fori_loop, not a Python loop: the (large) RK4 step body is traced and
-        # compiled once, and stays one loop under vmap/scan.
-        data = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.mjx_model, d), data)
+        if self.physics == "closed_form":
+            unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll
+            qpos, qvel = planar_chain.step(self.chain, data.qpos, data.qvel, action, self.frame_skip, unroll=unroll)
+            data = data.replace(qpos=qpos, qvel=qvel)
+        else:
+            # fori_loop, not a Python loop: the (large) RK4 step body is traced and
+            # compiled once, and stays one loop under vmap/scan.
+            data = data.replace(ctrl=action)
+            data = jax.lax.fori_loop(0, self.frame_skip, lambda _, d: mjx.step(self.mjx_model, d), data)
         xy_after = data.qpos[:2]
         xy_velocity = (xy_after - xy_before) / self.dt
         reward_forward = self.forward_reward_weight * xy_velocity[0]
@@ -280,9 +318,10 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
 
 
 class SwimmerBrax(brax_base.Env):
-    """``Swimmer-v5`` as a brax environment (``backend="mjx"``), sharing :class:`Swimmer`'s math.
+    """``Swimmer-v5`` as a brax environment, sharing :class:`Swimmer`'s math.
 
-    ``State.pipeline_state`` is the ``mjx.Data``; ``metrics`` carries Gymnasium's
+    ``State.pipeline_state`` is the physics state (:class:`ChainData`, or the ``mjx.Data``
+    with ``physics="mjx"``); ``backend`` is the physics' name; ``metrics`` carries Gymnasium's
     info entries (``x_position``, ``x_velocity``, ``reward_forward``, ``reward_ctrl``,
     ...). ``done`` is always 0: the swimmer never terminates, and episode length is
     left to brax's ``EpisodeWrapper`` (use ``episode_length=1000``) as brax does for
@@ -329,7 +368,7 @@ class SwimmerBrax(brax_base.Env):
 
     @property
     def backend(self) -> str:
-        return "mjx"
+        return self.swimmer.physics
 
     @property
     def dt(self) -> float:

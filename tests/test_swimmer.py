@@ -1,6 +1,9 @@
 """``envs.swimmer`` against its references: CPU MuJoCo and ``gymnasium.make("Swimmer-v5")``.
 
-Nothing here compares against typed-in numbers. The float64 tests step CPU MuJoCo
+Every test of the environment runs on both physics engines (the ``physics`` fixture:
+the closed form, the default, and MJX); ``tests/test_planar_chain.py`` adds the closed
+form's own checks (its pieces, 1000-step trajectories, the trained gait). Nothing here
+compares against typed-in numbers. The float64 tests step CPU MuJoCo
 (``mujoco.mj_step``, four times per env step, on the same ``MjModel``) and
 Gymnasium's own environment side by side with the MJX environment and compare
 states, observations and rewards; the float32 tests measure how far the default
@@ -45,7 +48,7 @@ import pytest
 import scipy.stats
 from mujoco import mjx
 
-from envs.swimmer import DEFAULT_XML, EnvParams, EnvState, Swimmer, SwimmerBrax, validate_model
+from envs.swimmer import DEFAULT_XML, PHYSICS, ChainData, EnvParams, EnvState, Swimmer, SwimmerBrax, validate_model
 
 GYM_XML = os.path.join(os.path.dirname(gymnasium.envs.mujoco.__file__), "assets", "swimmer.xml")
 LIMIT = np.deg2rad(100.0)  # motor1_rot / motor2_rot range in swimmer.xml
@@ -149,11 +152,17 @@ def uncommitted(tree):
 # ----------------------------------------------------------------------------- fixtures
 
 
+@pytest.fixture(scope="module", params=PHYSICS)
+def physics(request):
+    """The engine under test; the fixtures below build their environments on it."""
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def brax64():
+def brax64(physics):
     """float64 ``SwimmerBrax``: jitted ``reset`` and ``rollout(state, actions[CHUNK])``."""
     with precision(True):
-        env = SwimmerBrax()
+        env = SwimmerBrax(physics=physics)
         reset = jax.jit(env.reset)
         template = reset(jax.random.key(0))
 
@@ -178,14 +187,17 @@ def brax64():
 # Built at import, in float32 (before this module runs anything in float64), so that the
 # ``f32`` fixture's setup runs no JAX code: ``test_brax_matches_swimmer`` needs the
 # float64 programs to stay cached until its float64 part has run.
-ENV32 = Swimmer()
-TEMPLATE32 = uncommitted(mjx.make_data(ENV32.mj_model, impl="jax"))
+ENV32 = {physics: Swimmer(physics=physics) for physics in PHYSICS}
+TEMPLATE32 = {
+    "closed_form": uncommitted(ChainData(jnp.zeros(5), jnp.zeros(5))),
+    "mjx": uncommitted(mjx.make_data(ENV32["mjx"].mj_model, impl="jax")),
+}
 
 
 @pytest.fixture(scope="module")
-def f32():
-    """The default float32 ``Swimmer`` and ``jit(vmap(step))`` over ``B32`` envs."""
-    env, template = ENV32, TEMPLATE32
+def f32(physics):
+    """The float32 ``Swimmer`` and ``jit(vmap(step))`` over ``B32`` envs."""
+    env, template = ENV32[physics], TEMPLATE32[physics]
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
 
     def states(qpos, qvel, time=0) -> EnvState:
@@ -206,14 +218,16 @@ def test_vendored_xml_is_gymnasiums():
 
 
 def test_model_is_what_gymnasium_simulates():
-    """RK4, fluid on, frame skip 4, and MJX carries the options through."""
-    env = Swimmer()
+    """RK4, fluid on, frame skip 4; MJX and the closed form carry the options through."""
+    env = Swimmer(physics="mjx")
     m = env.mj_model
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
     assert (m.opt.timestep, m.opt.density, m.opt.viscosity) == (0.01, 4000.0, 0.1)
     assert np.all(m.geom_fluid[:, 0] == 0)  # inertia-box fluid model everywhere
     assert env.mjx_model.opt.integrator == mjx.IntegratorType.RK4
     assert env.mjx_model.opt._impl.has_fluid_params  # MJX adds passive fluid forces
+    chain = Swimmer().chain
+    assert chain.timestep == 0.01 and len(chain.fluid) == 3 and len(chain.limits) == 2
     gym_env = gymnasium.make("Swimmer-v5").unwrapped
     assert env.dt == gym_env.dt == 0.04
     np.testing.assert_array_equal(env.init_qpos, gym_env.init_qpos)
@@ -233,13 +247,19 @@ def test_spaces_and_sizes():
     assert env.default_params == EnvParams(max_steps_in_episode=1000)
 
 
-def test_observation_layout():
+@pytest.mark.parametrize("physics", PHYSICS)
+def test_observation_layout(physics):
     """concat(qpos[2:], qvel), or the full qpos with the positions included (pure slicing,
-    checked on a template ``Data`` without any compiled physics)."""
-    env, env_full = Swimmer(), Swimmer(exclude_current_positions_from_observation=False)
-    data = mjx.make_data(env.mj_model, impl="jax").replace(qpos=jnp.arange(5.0), qvel=jnp.arange(5.0) + 10)
+    checked on a template state without any compiled physics)."""
+    env, env_full = Swimmer(physics=physics), Swimmer(exclude_current_positions_from_observation=False, physics=physics)
+    data = TEMPLATE32[physics].replace(qpos=jnp.arange(5.0), qvel=jnp.arange(5.0) + 10)
     np.testing.assert_array_equal(env.obs_from_data(data), [2, 3, 4, 10, 11, 12, 13, 14])
     np.testing.assert_array_equal(env_full.obs_from_data(data), [0, 1, 2, 3, 4, 10, 11, 12, 13, 14])
+
+
+def test_refuses_unknown_physics():
+    with pytest.raises(ValueError, match="physics must be one of"):
+        Swimmer(physics="bullet")
 
 
 # ----------------------------------------------------------------- construction checks
@@ -272,17 +292,19 @@ def test_refuses_integrator_other_than_rk4(tmp_path, integrator):
 
 
 def test_accepts_custom_but_valid_xml(tmp_path):
-    """A changed model that MJX handles (here, another viscosity) builds fine."""
+    """A changed model that both engines handle (here, another viscosity) builds fine."""
     xml = _write_xml(tmp_path, 'viscosity="0.1"', 'viscosity="0.2"')
-    assert Swimmer(xml_file=xml).mj_model.opt.viscosity == 0.2
+    assert Swimmer(xml_file=xml, physics="mjx").mj_model.opt.viscosity == 0.2
+    assert Swimmer(xml_file=xml).chain.fluid[0].linear_viscous == 2 * Swimmer().chain.fluid[0].linear_viscous
 
 
 def test_refuses_other_precision():
-    """A float32 env traced under x64 (or the reverse) would mix precisions; it raises.
+    """A float32 MJX env traced under x64 (or the reverse) would mix precisions; it raises.
+    (The closed form has no model on the device: it computes in its inputs' precision.)
 
     The check comes before any JAX operation, so the raw context manager (no cache
     clearing, see ``precision``) is safe here: nothing is traced or cached under x64."""
-    env = Swimmer()
+    env = Swimmer(physics="mjx")
     key = jax.random.key(0)
     with jax.enable_x64(True):
         with pytest.raises(RuntimeError, match="precision"):
@@ -444,8 +466,8 @@ def test_reset_distribution(brax64):
         gym_noise.append(np.concatenate([g.data.qpos - g.init_qpos, g.data.qvel - g.init_qvel]))
     for ours, theirs in zip(noise.T, np.asarray(gym_noise).T):
         assert scipy.stats.ks_2samp(ours, theirs).pvalue > 1e-4  # 10 tests: 1e-3 overall
-    # forward() ran: body positions and velocities are CPU MuJoCo's for the drawn state.
-    for s in states[:4]:
+    # forward() ran (MJX): body positions and velocities are CPU MuJoCo's for the drawn state.
+    for s in states[:4] if isinstance(states[0].pipeline_state, mjx.Data) else []:
         d = cpu_data(env.mj_model, s.pipeline_state.qpos, s.pipeline_state.qvel)
         np.testing.assert_allclose(s.pipeline_state.xpos, d.xpos, rtol=RTOL64, atol=ATOL64)
         np.testing.assert_allclose(s.pipeline_state.cvel, d.cvel, rtol=RTOL64, atol=ATOL64)
@@ -456,7 +478,7 @@ def test_brax_env_api(brax64):
     """Registry, sizes, and ``reset(key)`` = init + U(-0.1, 0.1) drawn from ``split(key)``."""
     env = brax64.env
     assert isinstance(brax.envs.get_environment("ddpg_jax_swimmer"), SwimmerBrax)
-    assert (env.observation_size, env.action_size, env.backend, env.dt) == (8, 2, "mjx", 0.04)
+    assert (env.observation_size, env.action_size, env.backend, env.dt) == (8, 2, env.swimmer.physics, 0.04)
     key = jax.random.key(7)
     state = brax64.reset(key)
     key_qpos, key_qvel = jax.random.split(key)
@@ -603,9 +625,10 @@ def test_vmap_jit_and_auto_reset(f32):
         np.testing.assert_array_equal(state_t.data.qpos[i], qpos)
         np.testing.assert_array_equal(state_t.data.qvel[i], qvel)
         np.testing.assert_array_equal(obs_t[i], np.concatenate([qpos[2:], qvel]))
-        # and the reset ran forward(): the kinematics are CPU MuJoCo's for that state
-        d = cpu_data(f32.env.mj_model, np.asarray(qpos, np.float64), np.asarray(qvel, np.float64))
-        np.testing.assert_allclose(state_t.data.xpos[i], d.xpos, atol=1e-5)
+        # and the reset ran forward() (MJX): the kinematics are CPU MuJoCo's for that state
+        if f32.env.physics == "mjx":
+            d = cpu_data(f32.env.mj_model, np.asarray(qpos, np.float64), np.asarray(qvel, np.float64))
+            np.testing.assert_allclose(state_t.data.xpos[i], d.xpos, atol=1e-5)
 
     # A shorter time limit through params (a traced leaf, so no recompilation).
     _, state_s, _, _, truncated_s, _ = f32.step(keys, state, actions, EnvParams(max_steps_in_episode=1))
