@@ -5,9 +5,13 @@
 * update ceiling: the same vmapped DDPG update alone on random minibatches;
 * physics ceiling (Swimmer): the vmapped MJX Swimmer step alone (``--part physics``: only
   that, with the time per vectorised step, to see where launches stop dominating);
-* rejax: TD3 configured as DDPG (see ``benchmarks/rejax_td3.py``), in its own interpreter.
+* rejax: TD3 configured as DDPG (see ``benchmarks/rejax_td3.py``), in its own interpreter;
+* swimmer_vs_mountaincar: the trainer on Swimmer-v5 and on MountainCar, population by
+  population in one run (a Swimmer agent should cost what a MountainCar agent costs),
+  with the Swimmer's update ceiling.
 
     python benchmarks/gpu.py --part mountaincar --populations 1,16,128,1024,4096
+    python benchmarks/gpu.py --part swimmer_vs_mountaincar --populations 1,1024,4096
     python benchmarks/gpu.py --part swimmer --populations 1,16,128,256
     python benchmarks/gpu.py --part physics --populations 1,16,256,1024 --chunk-steps 100
     python benchmarks/gpu.py --part rejax --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
@@ -55,9 +59,31 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
     return rows
 
 
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int):
+    """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling."""
+    rows = []
+    for p in populations:
+        row = {"population": p}
+        for env_name in ("MountainCarContinuous-v0", "Swimmer-v5"):
+            config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
+            rate, compile_s = trainer_rate(config, p)
+            row[env_name.split("-")[0] + " agent-steps/s"] = rate
+            row[env_name.split("-")[0] + " compile s"] = compile_s
+        env, params = envs.make("Swimmer-v5")
+        ceiling = update_ceiling(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
+                                 steps=min(chunk_steps, 500))
+        row["Swimmer / MountainCar"] = row["Swimmer agent-steps/s"] / row["MountainCarContinuous agent-steps/s"]
+        row["Swimmer update ceiling"] = ceiling
+        row["Swimmer / ceiling"] = row["Swimmer agent-steps/s"] / ceiling
+        rows.append(row)
+        print(f"# population {p}: {row}", flush=True)
+    return rows
+
+
 def physics_rows(populations, steps: int):
-    """The MJX Swimmer alone: a scan of ``steps`` vectorised steps of random actions per batch size."""
-    env, params = envs.make("Swimmer-v5")
+    """The Swimmer alone (MJX, as in the earlier rows; benchmarks/swimmer_physics.py compares
+    the engines): a scan of ``steps`` vectorised steps of random actions per batch size."""
+    env, params = envs.make("Swimmer-v5", physics="mjx")
     rows = []
     for p in populations:
         rate = jax_env_rate(env, params, p, steps)  # median of 3 runs after a compiling warm-up
@@ -120,7 +146,8 @@ def rejax_rows(populations, steps: int, site: str, hidden: str):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["mountaincar", "swimmer", "physics", "rejax", "scaling"], required=True)
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "swimmer_vs_mountaincar", "physics", "rejax", "scaling"],
+                        required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
@@ -141,6 +168,8 @@ def main(argv=None):
         rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
+    elif args.part == "swimmer_vs_mountaincar":
+        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps)
     elif args.part == "physics":
         rows = physics_rows(pops, args.chunk_steps)
     else:  # one row per device count: on one GPU, one row

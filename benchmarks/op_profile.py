@@ -13,10 +13,12 @@ Programs (``--program``):
 
 * ``update``: the update ceiling (vmapped DDPG update on random minibatches, Table I networks);
 * ``trainer``: one training chunk of the whole trainer (env, noise, buffer, update);
-* ``physics``: the vmapped MJX Swimmer step with random actions (``--env`` is ignored).
+* ``physics``: the vmapped Swimmer step with random actions (``--env`` is ignored;
+  ``--physics`` and ``--unroll`` pick the engine and its program).
 
     python benchmarks/op_profile.py --program update --population 1024 --steps 200
     python benchmarks/op_profile.py --program physics --population 256 --steps 50 --trace-dir /tmp/trace
+    python benchmarks/op_profile.py --program physics --physics mjx --population 1 --steps 20
 
 On a CPU the "kernels" are XLA's thunks on its worker threads; the numbers are for
 checking the script, the reading is meant for a GPU.
@@ -44,7 +46,7 @@ import envs  # noqa: E402
 from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
 
 
-def build_program(name: str, config: Config, population: int, steps: int):
+def build_program(name: str, config: Config, population: int, steps: int, **env_kwargs):
     """A zero-argument function that runs the program once and blocks on its result."""
     if name == "update":
         env, params = envs.make(config.env)
@@ -64,7 +66,7 @@ def build_program(name: str, config: Config, population: int, steps: int):
 
         return run
     if name == "physics":
-        env, params = envs.make("Swimmer-v5")
+        env, params = envs.make("Swimmer-v5", **env_kwargs)
         rollout = env_rollout_program(env, params, population, steps)
         keys = iter(jax.random.split(jax.random.key(0), 1000))
         return lambda: jax.block_until_ready(rollout(next(keys)))
@@ -134,13 +136,21 @@ def main(argv=None):
     parser.add_argument("--population", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=200, help="scan iterations per execution")
     parser.add_argument("--executions", type=int, default=3, help="traced executions, after an untraced warm-up")
+    parser.add_argument("--physics", choices=["closed_form", "mjx"], default="closed_form", help="physics program only")
+    parser.add_argument("--unroll", choices=["auto", "true", "false"], default="auto", help="physics program, closed form only")
     parser.add_argument("--trace-dir", help="keep the trace here (default: a temporary directory)")
     parser.add_argument("--json", help="also write the tables to this file")
     args = parser.parse_args(argv)
     env = "Swimmer-v5" if args.program == "physics" else args.env
     config = Config(env=env, total_steps=args.steps * 4, eval_every=args.steps, eval_episodes=0, learning_starts=0)
-    header(f"op profile: {args.program}, {env}, population {args.population}, {args.steps} scan steps per execution")
-    run = build_program(args.program, config, args.population, args.steps)
+    what = f"{env} ({args.physics}, unroll {args.unroll})" if args.program == "physics" else env
+    header(f"op profile: {args.program}, {what}, population {args.population}, {args.steps} scan steps per execution")
+    env_kwargs = {}
+    if args.program == "physics":
+        env_kwargs["physics"] = args.physics
+        if args.physics == "closed_form" and args.unroll != "auto":
+            env_kwargs["unroll"] = args.unroll == "true"
+    run = build_program(args.program, config, args.population, args.steps, **env_kwargs)
     run()  # compile and warm up outside the trace
     trace_dir = Path(args.trace_dir or tempfile.mkdtemp(prefix="ddpg_jax_trace_"))
     with jax.profiler.trace(str(trace_dir), create_perfetto_trace=True):

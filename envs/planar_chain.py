@@ -415,8 +415,13 @@ def smooth_dynamics(chain: PlanarChain, qpos: Sequence, qvel: Sequence, ctrl: Se
     for b in range(1, n):
         alpha.append(alpha[-1] + qpos[2 + b])
         omega.append(omega[-1] + qvel[2 + b])
-    cos = [jnp.cos(a) for a in alpha]
-    sin = [jnp.sin(a) for a in alpha]
+    # Nearly everything below reads cos and sin. XLA's CPU fusion copies cheap elementwise
+    # producers into each fusion that reads them, and measured 15 copies of each per
+    # evaluation; a division, which it never copies, by a 1 it cannot fold away makes each
+    # computed once: bit-identical, and the env step 3x faster at a batch of 256.
+    one = qvel[0] * 0.0 + 1.0  # non-finite only where the state already is
+    cos = [jnp.cos(a) / one for a in alpha]
+    sin = [jnp.sin(a) / one for a in alpha]
 
     def to_world(b, p):
         return (cos[b] * p[0] - sin[b] * p[1], sin[b] * p[0] + cos[b] * p[1])
@@ -542,13 +547,14 @@ def _solve_limits(chain: PlanarChain, factors, qpos, qvel, qacc_smooth):
         a_smooth.append(s * qacc_smooth[lim.dof])
         aref.append(-lim.damping * (s * qvel[lim.dof]) - lim.stiffness * imp * (dist - lim.margin))
         R.append(jnp.maximum(MINVAL, (1 - imp) * lim.diag_approx / imp))
+    D = [1 / r for r in R]
 
     def cost_of(force):
         cost = 0.0
         for i in range(L):
             jar = a_smooth[i] - aref[i] + _sum(A[i][j] * force[j] for j in range(L) if not _is_zero(force[j]))
             cost = cost + 0.5 * force[i] * _sum(A[i][j] * force[j] for j in range(L)) if not _is_zero(force[i]) else cost
-            cost = cost + jnp.where(active[i], 0.5 * jnp.square(jnp.minimum(jar, 0.0)) / R[i], 0.0)
+            cost = cost + jnp.where(active[i], 0.5 * D[i] * jnp.square(jnp.minimum(jar, 0.0)), 0.0)
         return cost
 
     best_force = [0.0] * L  # the empty set: no limit pushes
