@@ -51,6 +51,19 @@ part_rejax() {  # ours and rejax's TD3 at the same 256x256 networks, same card, 
     run rejax 150 python3 benchmarks/gpu.py --part rejax --populations 1,1024 --chunk-steps 500 --rejax-hidden 256
 }
 
+part_report() {  # the report's Swimmer figures at full size and swimmer_best over 32 seeds, evaluated on Gymnasium
+    local dir=/tmp/report
+    mkdir -p "$dir"
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.15  # five trainers share the card
+    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --out "$dir/swimmer_best_32" \
+        --quiet --time-limit 480 "&&" python3 -m ddpg_jax.evaluate "$dir/swimmer_best_32" --episodes 10) &
+    run report_figures 560 python3 experiments/run_all.py --out "$dir" --parallel 4 --time-limit 420 \
+        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky
+    wait
+    # Everything but the checkpoints and the figures' parameters, in one file (what $OUT can carry back).
+    tar -czf "$out/report.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude './fig*/params' . && ls -la "$out/report.tar.gz"
+}
+
 if [ "${1:-}" = "--" ]; then
     shift
     i=0
