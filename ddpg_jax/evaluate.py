@@ -93,7 +93,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     ``policy`` is ``"final"`` (the actor at the end of training) or ``"best"`` (each
     member's actor at its best in-JAX evaluation; chosen on the JAX environment, then
     measured here on fresh Gymnasium episodes)."""
-    from ddpg_jax.run import read_run_dir
+    from ddpg_jax.run_dir import read_run_dir
 
     spec, _ = read_run_dir(run_dir)
     population = spec.population()
@@ -150,7 +150,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--policy", choices=list(POLICIES), default="final",
                         help="final: the actor at the end of training (default); best: each member's actor at its best in-JAX evaluation")
     args = parser.parse_args(argv)
-    from ddpg_jax.run import UsageError, read_run_dir
+    from ddpg_jax.run_dir import UsageError, read_run_dir
 
     try:
         if args.episodes < 1:

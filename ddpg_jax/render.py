@@ -154,7 +154,7 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
 
     ``policy``: ``"final"`` or ``"best"`` (the actor of the member's best in-JAX evaluation)."""
     from ddpg_jax.evaluate import load_actor
-    from ddpg_jax.run import read_run_dir
+    from ddpg_jax.run_dir import read_run_dir
     from ddpg_jax.train import make_train
 
     spec, _ = read_run_dir(run_dir)
@@ -191,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="final: the actor at the end of training (default); best: the actor of the best in-JAX evaluation")
     args = parser.parse_args(argv)
     use_gl_backend()
-    from ddpg_jax.run import UsageError
+    from ddpg_jax.run_dir import UsageError
 
     try:
         path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every, args.policy)

@@ -9,7 +9,7 @@ the same results as an uninterrupted run.
 
 The pieces are in their own modules: the host loop in :mod:`ddpg_jax.driver`, the
 checkpoint IO in :mod:`ddpg_jax.checkpoint`, the tables, summary and plots in
-:mod:`ddpg_jax.outputs`. This module only parses, validates and wires them.
+:mod:`ddpg_jax.outputs`, a run's spec and its ``config.json`` in :mod:`ddpg_jax.run_dir`. This module only parses, validates and wires them.
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
-import json
 import os
 import re
 import runpy
@@ -30,62 +29,13 @@ from typing import Any, Mapping, Sequence, TextIO
 
 from ddpg_jax import checkpoint, driver, outputs, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
-from ddpg_jax.population import Population, make_population
+from ddpg_jax.population import Population
+from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold")
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-
-
-class UsageError(Exception):
-    """Bad input from the user: reported as one ``error:`` line, exit status 2."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RunSpec:
-    """Everything that defines a run, as read from a config file or a run's config.json."""
-
-    config: Config
-    sweep: dict = dataclasses.field(default_factory=dict)
-    sweep_mode: str = "grid"
-    tied: dict = dataclasses.field(default_factory=dict)
-    seeds: int = 1
-    base_seed: int = 0
-    name: str = "run"
-    solve_threshold: float | None = None  # None: the environment's default, if known
-
-    def population(self) -> Population:
-        return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
-
-    @property
-    def threshold(self) -> float | None:
-        return self.solve_threshold if self.solve_threshold is not None else outputs.solve_threshold(self.config.env)
-
-    def to_json(self) -> dict:
-        return {
-            "name": self.name,
-            "config": self.config.to_dict(),
-            "sweep": self.sweep,
-            "sweep_mode": self.sweep_mode,
-            "tied": self.tied,
-            "seeds": self.seeds,
-            "base_seed": self.base_seed,
-            "solve_threshold": self.threshold,
-        }
-
-    @classmethod
-    def from_json(cls, d: Mapping[str, Any]) -> "RunSpec":
-        return cls(
-            config=Config(**d["config"]),
-            sweep=dict(d["sweep"]),
-            sweep_mode=d["sweep_mode"],
-            tied=dict(d.get("tied", {})),
-            seeds=d["seeds"],
-            base_seed=d["base_seed"],
-            name=d["name"],
-            solve_threshold=d["solve_threshold"],
-        )
 
 
 # --------------------------------------------------------------------------- config files
@@ -207,18 +157,6 @@ def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None
 
 
 # --------------------------------------------------------------------------- run directories
-def read_run_dir(run_dir: str | Path) -> tuple[RunSpec, dict]:
-    """The spec of an existing run and its whole config.json, for ``--resume``."""
-    path = Path(run_dir) / outputs.CONFIG_FILE
-    if not path.is_file():
-        raise UsageError(f"{str(run_dir)!r} is not a run directory (it has no {outputs.CONFIG_FILE})")
-    try:
-        record = json.loads(path.read_text())
-        return RunSpec.from_json(record), record
-    except (ValueError, KeyError, TypeError) as e:
-        raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
-
-
 def default_run_dir(name: str) -> Path:
     return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
