@@ -22,8 +22,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
 
-ENV_NAMES = ("MountainCarContinuous-v0", "Swimmer-v5", "Pendulum-v1")
-"""Environments known by name; ``gymnax:<id>`` and ``brax:<name>`` reach the rest."""
+import envs
 
 NOISE_KINDS = ("ou", "gaussian", "epsilon", "coloured", "none")
 ACTIVATIONS = ("relu", "leaky_relu", "tanh")
@@ -72,9 +71,9 @@ def _one_of(choices):
 def _env_name(v):
     if not isinstance(v, str):
         return "must be a string"
-    if v in ENV_NAMES or v.startswith(("gymnax:", "brax:")):
+    if v in envs.REGISTRY or v.startswith(("gymnax:", "brax:")):
         return None
-    return _one_of(ENV_NAMES)(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
+    return _one_of(tuple(envs.REGISTRY))(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
 
 
 def _hidden(v):
@@ -88,7 +87,7 @@ class Config:
     """Everything that defines a DDPG run. See the module docstring for static vs sweepable."""
 
     # ---- environment (static) ----
-    env: str = _static("MountainCarContinuous-v0", "environment: MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1, gymnax:<id> or brax:<name>", _env_name)
+    env: str = _static("MountainCarContinuous-v0", "environment: a name in envs.REGISTRY (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id> or brax:<name>", _env_name)
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
 

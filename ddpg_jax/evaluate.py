@@ -1,8 +1,9 @@
 """Evaluate trained actors on the real Gymnasium references (CPU), next to the in-JAX eval.
 
 The numbers this project publishes come from here: every member's deterministic actor
-runs ``--episodes`` episodes in Gymnasium's own ``MountainCarContinuous-v0`` or
-``Swimmer-v5`` (CPU MuJoCo), seeded, and the mean return per combination is reported
+runs ``--episodes`` episodes in Gymnasium's own environment (its environment's
+``gymnasium_id`` in :data:`envs.REGISTRY`: ``MountainCarContinuous-v0``, ``Swimmer-v5`` on CPU
+MuJoCo, ...), seeded, and the mean return per combination is reported
 with a 95% bootstrap CI over seeds beside the in-JAX evaluation of the same run.
 
     python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0] [--policy final|best]
@@ -23,12 +24,16 @@ import jax
 import numpy as np
 import pandas as pd
 
-# Our environment names and the Gymnasium ids that define them.
-GYMNASIUM_IDS = {
-    "MountainCarContinuous-v0": "MountainCarContinuous-v0",
-    "Swimmer-v5": "Swimmer-v5",
-    "Pendulum-v1": "Pendulum-v1",
-}
+import envs
+
+
+def gymnasium_id(env: str) -> str:
+    """The Gymnasium environment that ``env`` matches (its entry in :data:`envs.REGISTRY`)."""
+    spec = envs.REGISTRY.get(env)
+    if spec is None or spec.gymnasium_id is None:
+        known = [s.id for s in envs.REGISTRY.values() if s.gymnasium_id]
+        raise ValueError(f"no Gymnasium reference for {env!r}; known: {', '.join(known)}")
+    return spec.gymnasium_id
 
 
 def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -41,15 +46,14 @@ def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dic
 
     from ddpg_jax.train import make_train
 
-    if config.env not in GYMNASIUM_IDS:
-        raise ValueError(f"no Gymnasium reference for {config.env!r}; known: {', '.join(GYMNASIUM_IDS)}")
+    reference = gymnasium_id(config.env)
     trainer = make_train(config)
     # [members] params x [members, episodes, obs] -> [members, episodes, action]
     act = jax.jit(jax.vmap(jax.vmap(trainer.act, in_axes=(None, 0))))
     members = jax.tree.leaves(actor_params)[0].shape[0]
     kwargs = {"max_episode_steps": config.max_episode_steps} if config.max_episode_steps else {}
     n = members * episodes
-    env_list = [gym.make(GYMNASIUM_IDS[config.env], **kwargs) for _ in range(n)]
+    env_list = [gym.make(reference, **kwargs) for _ in range(n)]
     obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(env_list)]).astype(np.float32)
     returns = np.zeros(n)
     lengths = np.zeros(n, np.int64)
@@ -163,7 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     suffix = "" if args.policy == "final" else f"_{args.policy}"
     df.to_csv(Path(args.run_dir) / f"gymnasium_eval{suffix}.csv", index=False)
     summary = summarise(df, args.run_dir, spec.threshold, args.policy)
-    text = f"# Gymnasium {GYMNASIUM_IDS[spec.config.env]} evaluation of {args.run_dir} ({args.policy} policy)\n\n"
+    text = f"# Gymnasium {gymnasium_id(spec.config.env)} evaluation of {args.run_dir} ({args.policy} policy)\n\n"
     text += f"{args.episodes} episodes per member, deterministic actor, resets seeded from {args.seed}.\n\n"
     text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
     (Path(args.run_dir) / f"gymnasium_summary{suffix}.md").write_text(text + "\n")

@@ -22,7 +22,7 @@ Statistics are over seeds: a member's *final eval* is the mean over its evaluati
 episodes at the last evaluation; a combination's final eval is the mean over its
 seeds with a 95% percentile-bootstrap CI (numpy, seeded, 10,000 resamples; one seed
 gives the point). A member is *solved* once the mean of one evaluation reaches the
-environment's solve threshold (:data:`SOLVE_THRESHOLDS`); ``steps_to_solve`` is the
+environment's solve threshold (its entry in :data:`envs.REGISTRY`); ``steps_to_solve`` is the
 first such evaluation's step, and the summary gives its median over solved seeds.
 """
 
@@ -40,25 +40,21 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+import envs
 from ddpg_jax.population import Population
 
 CONFIG_FILE = "config.json"
 SUMMARY_FILE = "summary.csv"
 TIMINGS_FILE = "timings.json"
 
-SOLVE_THRESHOLDS: dict[str, float] = {
-    # Gymnasium's reward_threshold for each environment.
-    "MountainCarContinuous-v0": 90.0,
-    "Swimmer-v5": 360.0,
-}
-"""Mean evaluation return at which an environment counts as solved; absent: unknown."""
-
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "gymnax", "brax", "numpy", "ddpg-jax")
 BOOTSTRAP_RESAMPLES = 10_000
 
 
 def solve_threshold(env: str) -> float | None:
-    return SOLVE_THRESHOLDS.get(env)
+    """Mean evaluation return at which ``env`` counts as solved; None: unknown."""
+    spec = envs.REGISTRY.get(env)
+    return None if spec is None else spec.solve_threshold
 
 
 # --------------------------------------------------------------------------- provenance

@@ -1,11 +1,11 @@
-"""Videos of a trained policy: a drawn car and hill for MountainCar, MuJoCo's renderer for the Swimmer.
+"""Videos of a trained policy, drawn by its environment's renderer in :data:`envs.REGISTRY`.
 
     python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S] [--policy final|best]
 
-The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested). The
-Swimmer is drawn by ``mujoco.Renderer`` through whichever headless OpenGL backend is
-there: ``MUJOCO_GL`` if set, else EGL or OSMesa, whichever's library loads (``apt-get
-install libosmesa6`` on a CPU machine). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
+The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested).
+MountainCar is drawn as a car on its hill; the Swimmer by ``mujoco.Renderer`` through
+whichever headless OpenGL backend is there: ``MUJOCO_GL`` if set, else EGL or OSMesa,
+whichever's library loads (``apt-get install libosmesa6`` on a CPU machine). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,10 @@ from typing import Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import envs
+from envs import render as env_render
+from envs.render import swimmer as swimmer_frames  # noqa: F401  (the notebooks draw the Swimmer with it)
 
 
 def rollout(trainer, actor_params, steps: int, seed: int = 0):
@@ -38,34 +42,8 @@ def rollout(trainer, actor_params, steps: int, seed: int = 0):
 
 
 def mountain_car_frames(states, width: int = 480, height: int = 320) -> list[np.ndarray]:
-    """Draw the hill y = 0.45 sin(3x) + 0.55, the flag and the car, one RGB frame per state."""
-    from PIL import Image, ImageDraw
-
-    xs = np.linspace(-1.2, 0.6, 200)
-    scale = width / 1.8
-
-    def to_px(x, y):
-        return (x + 1.2) * scale, height - 20 - y * scale * 0.9
-
-    hill = [to_px(x, 0.45 * np.sin(3 * x) + 0.55) for x in xs]
-    frames = []
-    for s in states:
-        img = Image.new("RGB", (width, height), (255, 255, 255))
-        draw = ImageDraw.Draw(img)
-        draw.line(hill, fill=(40, 40, 40), width=3)
-        fx, fy = to_px(0.45, 0.45 * np.sin(3 * 0.45) + 0.55)
-        draw.line([(fx, fy), (fx, fy - 40)], fill=(0, 0, 0), width=2)
-        draw.polygon([(fx, fy - 40), (fx + 25, fy - 33), (fx, fy - 26)], fill=(230, 180, 0))
-        x = float(s.position)
-        cx, cy = to_px(x, 0.45 * np.sin(3 * x) + 0.55)
-        # The car sits on the slope: rotate its body by the hill's angle in pixel space.
-        angle = np.arctan(0.45 * 3 * np.cos(3 * x) * 0.9)
-        c, sn = np.cos(angle), np.sin(angle)
-        body = [(-20, 0), (20, 0), (20, 16), (-20, 16)]  # (along the slope, up from it)
-        draw.polygon([(cx + u * c - v * sn, cy - (u * sn + v * c)) for u, v in body], fill=(60, 90, 200))
-        draw.text((8, 8), f"x={x:+.3f}  v={float(s.velocity):+.4f}  t={int(s.time)}", fill=(0, 0, 0))
-        frames.append(np.asarray(img))
-    return frames
+    """The MountainCar drawing of ``states`` (:func:`envs.render.mountain_car`, which needs no env)."""
+    return env_render.mountain_car(None, states, width, height)
 
 
 # The shared libraries PyOpenGL loads for each of MuJoCo's headless backends.
@@ -110,27 +88,6 @@ def use_gl_backend() -> str | None:
     return backend
 
 
-def swimmer_frames(env, states, width: int = 480, height: int = 320) -> list[np.ndarray]:
-    """MuJoCo's own rendering of the Swimmer from the tracking camera, one frame per state.
-
-    MuJoCo picks its OpenGL backend when it is first imported: set ``MUJOCO_GL`` (or let
-    ``python -m ddpg_jax.render`` set it) before anything imports mujoco.
-    """
-    import mujoco
-
-    model = env.mj_model
-    data = mujoco.MjData(model)
-    frames = []
-    with mujoco.Renderer(model, height, width) as renderer:
-        for s in states:
-            data.qpos[:] = np.asarray(s.data.qpos, np.float64)
-            data.qvel[:] = np.asarray(s.data.qvel, np.float64)
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera="track")
-            frames.append(renderer.render().copy())
-    return frames
-
-
 def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 30) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -161,19 +118,16 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
     size = spec.population().size
     if not 0 <= member < size:
         raise ValueError(f"member {member} does not exist (the run has members 0..{size - 1})")
+    env_spec = envs.REGISTRY.get(spec.config.env)
+    if env_spec is None or env_spec.render is None:
+        drawable = [s.id for s in envs.REGISTRY.values() if s.render]
+        raise ValueError(f"rendering {spec.config.env!r} is not supported ({', '.join(drawable)})")
     trainer = make_train(spec.config)
     actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, policy))
     states, total = rollout(trainer, actor, steps, seed)
-    states = states[::every]
-    if spec.config.env == "MountainCarContinuous-v0":
-        frames = mountain_car_frames(states)
-    elif spec.config.env == "Swimmer-v5":
-        frames = swimmer_frames(trainer.env, states)
-    else:
-        raise ValueError(f"rendering {spec.config.env!r} is not supported (MountainCarContinuous-v0, Swimmer-v5)")
+    frames = env_spec.render(trainer.env, states[::every])
     out = Path(out) if out else Path(run_dir) / f"member_{member}.gif"
-    fps = 30 if spec.config.env.startswith("Mountain") else 25
-    return write_video(frames, out, fps=max(1, fps // every) if every > 1 else fps), total
+    return write_video(frames, out, fps=max(1, env_spec.fps // every) if every > 1 else env_spec.fps), total
 
 
 def main(argv: Sequence[str] | None = None) -> int:
