@@ -1,9 +1,9 @@
 """Device memory per agent: the training state's bytes, by part, from its shapes.
 
-    python benchmarks/memory.py [--env MountainCarContinuous-v0] [--device-gib 80]
+    python benchmarks/memory.py [--envs MountainCarContinuous-v0] [--algorithm td3] [--device-gib 80]
 
-Counts the arrays a member carries from chunk to chunk (replay buffer, the four networks,
-the two Adam states, noise and environment state) with ``jax.eval_shape``: no device
+Counts the arrays a member carries from chunk to chunk (replay buffer, the algorithm's
+networks, its Adam states, noise and environment state) with ``jax.eval_shape``: no device
 needed. The population that fits is an upper bound from the state alone; the scan's
 temporaries (one minibatch's activations and gradients per member) and the per-chunk
 episode log come on top, so leave headroom.
@@ -35,19 +35,21 @@ def _size(n: int) -> str:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", default="MountainCarContinuous-v0,Swimmer-v5")
+    parser.add_argument("--algorithm", default="ddpg", help="ddpg or td3")
     parser.add_argument("--device-gib", type=float, default=80.0)
     args = parser.parse_args(argv)
     rows = []
     for env in args.envs.split(","):
-        config = Config(env=env)
+        config = Config(env=env, algorithm=args.algorithm)
         trainer = make_train(config)
         pop = make_population(config, seeds=1)
         state = jax.eval_shape(trainer.init, member_keys(pop.seeds), pop.hparams).members
-        agent = state.agent
+        networks = trainer.algorithm.networks
+        params = nbytes([getattr(state.agent, name) for name in networks])
         parts = {
             "buffer": nbytes(state.buffer),
-            "params (4 nets)": nbytes((agent.actor, agent.critic, agent.target_actor, agent.target_critic)),
-            "Adam states": nbytes((agent.actor_opt, agent.critic_opt)),
+            f"params ({len(networks)} nets)": params,
+            "Adam states": nbytes(state.agent) - params,
             "env + noise": nbytes((state.env_state, state.noise, state.obs)),
         }
         total = nbytes(state)
@@ -55,7 +57,7 @@ def main(argv=None):
         rows.append({"env": env, **{k: _size(v) for k, v in parts.items()},
                      "per member": f"{total / 2**20:.2f} MiB", "chunk log": f"{log / 2**10:.0f} KiB",
                      f"members in {args.device_gib:g} GiB (state only)": int(args.device_gib * 2**30 // (total + log))})
-    print(f"# Table I config (buffer {Config().buffer_size}, hidden {Config().hidden_sizes}), float32")
+    print(f"# {args.algorithm}, Table I config (buffer {Config().buffer_size}, hidden {Config().hidden_sizes}), float32")
     print_table(rows)
 
 

@@ -11,7 +11,7 @@ trace's device events back and prints:
 
 Programs (``--program``):
 
-* ``update``: the update ceiling (vmapped DDPG update on random minibatches, Table I networks);
+* ``update``: the update ceiling (the vmapped update of ``config.algorithm`` on random minibatches, Table I networks);
 * ``trainer``: one training chunk of the whole trainer (env, noise, buffer, update);
 * ``physics``: the vmapped Swimmer step with random actions (``--env`` is ignored;
   ``--physics`` and ``--unroll`` pick the engine and its program).

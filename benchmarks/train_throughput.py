@@ -1,7 +1,7 @@
-"""Agent-steps/s of the whole trainer, and of the DDPG update alone (the ceiling).
+"""Agent-steps/s of the whole trainer, and of the algorithm's update alone (the ceiling).
 
-One agent-step is one environment step plus one DDPG update of the report's Table I
-networks (256x256, batch 128) for one agent. The ceiling runs the same vmapped update on
+One agent-step is one environment step plus one update (DDPG's, or ``--algorithm td3``'s)
+of the report's Table I networks (256x256, batch 128) for one agent. The ceiling runs the same vmapped update on
 random minibatches drawn from a filled buffer, with no environment and no noise: no
 trainer built on this update can beat it.
 
@@ -23,7 +23,6 @@ from _common import header, print_table  # noqa: E402
 
 from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
 from ddpg_jax import buffer as replay  # noqa: E402
-from ddpg_jax.ddpg import update  # noqa: E402
 
 
 def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[float, float]:
@@ -44,12 +43,12 @@ def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[floa
 
 
 def update_ceiling_program(config: Config, population: int, obs_dim: int, action_dim: int, steps: int):
-    """``run(key)``: ``steps`` vmapped DDPG updates on minibatches from a random full buffer."""
+    """``run(key)``: ``steps`` vmapped updates of ``config.algorithm`` on minibatches from a random full buffer."""
     trainer = make_train(config)
     pop = make_population(config, seeds=population)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     agent = state.members.agent
-    actor, critic = trainer.actor_net, trainer.critic_net
+    update = trainer.algorithm.update
 
     def fill(key):
         k = jax.random.split(key, 4)
@@ -68,7 +67,8 @@ def update_ceiling_program(config: Config, population: int, obs_dim: int, action
     def run_from(agent, buffers, key):
         def body(agent, k):
             def one(agent, buf, hp, k):
-                return update(agent, replay.sample(buf, k, config.batch_size), hp, actor, critic)
+                k_sample, k_update = jax.random.split(k)
+                return update(agent, replay.sample(buf, k_sample, config.batch_size), k_update, hp)
 
             agent, metrics = jax.vmap(one)(agent, buffers, pop.hparams, jax.random.split(k, population))
             return agent, metrics.critic_loss.mean()
@@ -79,7 +79,7 @@ def update_ceiling_program(config: Config, population: int, obs_dim: int, action
 
 
 def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: int, steps: int) -> float:
-    """Agent-updates/s of the vmapped DDPG update on minibatches from a random full buffer."""
+    """Agent-updates/s of the vmapped update on minibatches from a random full buffer."""
     run = update_ceiling_program(config, population, obs_dim, action_dim, steps)
     jax.block_until_ready(run(jax.random.key(1)))
     t = time.perf_counter()
@@ -90,15 +90,16 @@ def update_ceiling(config: Config, population: int, obs_dim: int, action_dim: in
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="MountainCarContinuous-v0")
+    parser.add_argument("--algorithm", default="ddpg", help="ddpg or td3")
     parser.add_argument("--populations", default="1,16,128")
     parser.add_argument("--chunk-steps", type=int, default=1000, help="env steps per timed chunk")
     parser.add_argument("--eval-episodes", type=int, default=1)
     args = parser.parse_args(argv)
     config = Config(
-        env=args.env, total_steps=args.chunk_steps * 4, eval_every=args.chunk_steps,
+        env=args.env, algorithm=args.algorithm, total_steps=args.chunk_steps * 4, eval_every=args.chunk_steps,
         eval_episodes=args.eval_episodes, learning_starts=0,
     )
-    header(f"trainer agent-steps/s, {args.env}, Table I networks {config.hidden_sizes}, batch {config.batch_size}")
+    header(f"trainer agent-steps/s, {args.algorithm}, {args.env}, Table I networks {config.hidden_sizes}, batch {config.batch_size}")
     trainer = make_train(config)
     obs_dim = trainer.env.observation_space(trainer.env_params).shape[0]
     action_dim = trainer.env.action_space(trainer.env_params).shape[0]

@@ -11,9 +11,9 @@ Two formats for two readers:
   same directory, fsync, ``os.replace``, fsync of the directory): a crash or a
   Ctrl-C in the middle of a write leaves the previous checkpoint untouched and at
   worst a stale ``.tmp`` file, which is ignored and later removed.
-* ``params/`` holds the final actor and critic (online and target) and the best-evaluation
-  actor (``best_actor``) of every member
-  with a leading member axis, written with orbax so that any JAX code can read it;
+* ``params/`` holds the final networks that the algorithm names (DDPG's ``actor``,
+  ``critic``, ``target_actor``, ``target_critic``; TD3's twin ``critics``) and the
+  best-evaluation actor (``best_actor``) of every member, with a leading member axis, written with orbax so that any JAX code can read it;
   :func:`load_params` reads it back as numpy.
 
 JAX PRNG keys in this project are raw ``uint32`` arrays, so they are plain arrays here.
@@ -193,9 +193,9 @@ def save_params(run_dir: str | os.PathLike, params: Mapping[str, Any]) -> Path:
 def load_params(run_dir: str | os.PathLike) -> dict:
     """The final parameters of a run as numpy arrays with a leading member axis.
 
-    Returns ``{"actor", "critic", "target_actor", "target_critic", "best_actor"}``, each a flax
-    params tree. Member ``k`` is row ``k`` of ``config.json``'s member table, so e.g.
-    ``jax.tree.map(lambda x: x[k], params["actor"])`` is member ``k``'s actor, ready
+    Returns the algorithm's ``networks`` and ``"best_actor"`` (for DDPG ``{"actor", "critic",
+    "target_actor", "target_critic", "best_actor"}``), each a flax params tree. Member
+    ``k`` is row ``k`` of ``config.json``'s member table, so e.g. ``jax.tree.map(lambda x: x[k], params["actor"])`` is member ``k``'s actor, ready
     for ``trainer.act``.
     """
     import orbax.checkpoint as ocp

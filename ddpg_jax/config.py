@@ -11,7 +11,8 @@ The split is the contract between a config and the compiled program:
 
 Defaults are the report's Table I (``../shared/seed/ddpg_report.txt``): actor lr 1e-4,
 critic lr 1e-3, two hidden layers of 256, Adam, gamma 0.99, tau 1e-2, batch 128,
-replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000.
+replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000. TD3's
+(policy delay 2, target noise 0.2 clipped at 0.5) are Fujimoto et al.'s (2018).
 """
 
 from __future__ import annotations
@@ -76,6 +77,12 @@ def _env_name(v):
     return _one_of(tuple(envs.REGISTRY))(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
 
 
+def _algorithm_name(v):
+    from ddpg_jax.algorithms import ALGORITHMS  # deferred: the algorithms import this module
+
+    return _one_of(tuple(ALGORITHMS))(v)
+
+
 def _hidden(v):
     if not (isinstance(v, tuple) and len(v) >= 1 and all(isinstance(h, int) and h > 0 for h in v)):
         return "must be a non-empty tuple of positive ints, e.g. (256, 256)"
@@ -84,12 +91,16 @@ def _hidden(v):
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """Everything that defines a DDPG run. See the module docstring for static vs sweepable."""
+    """Everything that defines a run. See the module docstring for static vs sweepable."""
 
     # ---- environment (static) ----
     env: str = _static("MountainCarContinuous-v0", "environment: a name in envs.REGISTRY (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id> or brax:<name>", _env_name)
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
+
+    # ---- algorithm (static) ----
+    algorithm: str = _static("ddpg", "ddpg (one critic, as in the report) or td3 (twin critics, target smoothing, delayed actor)", _algorithm_name)
+    policy_delay: int = _static(2, "td3: one actor and target update per this many critic updates (DDPG ignores it)", _positive)
 
     # ---- schedule (static) ----
     total_steps: int = _static(100_000, "environment steps per agent, summed over its num_envs envs", _positive)
@@ -114,6 +125,10 @@ class Config:
     gamma: float = _sweepable(0.99, "discount factor", _unit_closed)
     tau: float = _sweepable(1e-2, "Polyak rate of the target networks: target <- tau*online + (1-tau)*target", _unit_open_closed)
     reward_scale: float = _sweepable(1.0, "multiplies rewards stored in the buffer (not the reported returns)", _positive)
+
+    # ---- td3's target policy smoothing (sweepable; DDPG ignores them) ----
+    policy_noise: float = _sweepable(0.2, "td3: std of the Gaussian noise on the target action, in half action ranges", _non_negative)
+    noise_clip: float = _sweepable(0.5, "td3: the target action's noise is clipped to +-noise_clip half action ranges", _non_negative)
 
     # ---- exploration (sweepable) ----
     ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to (the report's Table I: 0.1)")

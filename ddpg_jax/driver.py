@@ -25,8 +25,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
 import numpy as np
@@ -39,12 +40,21 @@ from ddpg_jax.train import ChunkMetrics, Trainer, make_train, member_keys
 
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
 
+
+class ResumeWarning(UserWarning):
+    """A checkpoint resumed with less than a fresh run would record (see ``Records.from_arrays``)."""
+
 # The host-side tables, column name -> dtype. Member ids are the population's.
 EPISODE_COLUMNS = {"member": np.int32, "env": np.int32, "step": np.int64, "return": np.float32, "length": np.int32, "terminated": np.bool_}
 EVAL_COLUMNS = {"member": np.int32, "step": np.int64, "eval_episode": np.int32, "return": np.float32, "length": np.int32, "terminated": np.bool_}
-LOSS_COLUMNS = {"member": np.int32, "step": np.int64, "critic_loss": np.float32, "actor_loss": np.float32, "q_mean": np.float32}
-TABLES = {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": LOSS_COLUMNS}
-PARAM_FIELDS = ("actor", "critic", "target_actor", "target_critic")
+LOSS_KEYS = {"member": np.int32, "step": np.int64}  # then one float32 column per field of the algorithm's metrics
+BEST_POLICY = "best_actor"  # the saved copy of each member's policy network at its best in-JAX evaluation
+
+
+def tables(metrics: type) -> dict[str, dict]:
+    """Every table's columns and dtypes, the losses' from the algorithm's ``metrics`` NamedTuple type."""
+    losses = {**LOSS_KEYS, **{name: np.float32 for name in metrics._fields}}
+    return {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": losses}
 
 
 # --------------------------------------------------------------------------- results
@@ -53,9 +63,9 @@ class RunResult:
     """What a finished run hands to :mod:`ddpg_jax.outputs`: records and final networks.
 
     ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
-    columns (see ``TABLES``); ``params`` maps ``PARAM_FIELDS`` to param trees with a
-    leading member axis, in population order, plus ``best_actor`` (each member's actor at its best
-    in-JAX evaluation). ``timings`` are wall-clock seconds of
+    columns (see :func:`tables`); ``params`` maps the algorithm's ``networks`` to param
+    trees with a leading member axis, in population order, plus ``best_actor`` (each
+    member's policy at its best in-JAX evaluation). ``timings`` are wall-clock seconds of
     this call: ``chunks`` (device work, the first chunk's compile included),
     ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
     and ``agent_steps_trained`` by this call (less than the run's after a resume).
@@ -71,29 +81,45 @@ class RunResult:
 class Records:
     """Host-side tables grown chunk by chunk, as lists of column blocks (cheap to append)."""
 
-    def __init__(self):
-        self._blocks = {table: [] for table in TABLES}
+    def __init__(self, schema: Mapping[str, Mapping[str, Any]]):
+        self.schema = schema  # table -> column -> dtype: see tables()
+        self._blocks = {table: [] for table in schema}
 
     def add(self, table: str, columns: Mapping[str, np.ndarray]) -> None:
-        schema = TABLES[table]
-        self._blocks[table].append({c: np.asarray(columns[c], dtype) for c, dtype in schema.items()})
+        self._blocks[table].append({c: np.asarray(columns[c], dtype) for c, dtype in self.schema[table].items()})
 
     def table(self, table: str) -> dict[str, np.ndarray]:
         """One table's columns, concatenated (empty arrays of the right dtype if no rows)."""
-        schema, blocks = TABLES[table], self._blocks[table]
+        schema, blocks = self.schema[table], self._blocks[table]
         columns = {c: np.concatenate([b[c] for b in blocks]) if blocks else np.zeros(0, dtype) for c, dtype in schema.items()}
         self._blocks[table] = [columns]  # keep it concatenated: checkpoints ask again after every chunk
         return columns
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {f"records/{t}/{c}": v for t in TABLES for c, v in self.table(t).items()}
+        return {f"records/{t}/{c}": v for t in self.schema for c, v in self.table(t).items()}
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> "Records":
-        records = cls()
-        for t in TABLES:
-            records.add(t, {c: arrays[f"records/{t}/{c}"] for c in TABLES[t]})
-        return records
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], schema: Mapping[str, Mapping[str, Any]]) -> tuple["Records", list[str]]:
+        """The records a checkpoint holds, and the metric columns it lacks (``table.column``).
+
+        A checkpoint written before a metric existed has no column for it: its rows get NaN
+        there, so that the run resumes. Any other missing column is a checkpoint this
+        version cannot continue.
+        """
+        records, missing = cls(schema), []
+        for t, columns in schema.items():
+            rows = arrays.get(f"records/{t}/member")
+            block = {}
+            for c, dtype in columns.items():
+                key = f"records/{t}/{c}"
+                if key in arrays:
+                    block[c] = arrays[key]
+                elif t == "losses" and c not in LOSS_KEYS and rows is not None:
+                    block[c], missing = np.full(rows.shape, np.nan, dtype), [*missing, f"{t}.{c}"]
+                else:
+                    raise ckpt.CheckpointError(f"the checkpoint has no {t}.{c} records: it was written by a version this one cannot continue")
+            records.add(t, block)
+        return records, missing
 
 
 # --------------------------------------------------------------------------- member slices
@@ -156,7 +182,7 @@ def chunk_records(metrics: ChunkMetrics, members: np.ndarray, n_real: int, chunk
 
 
 def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, float]:
-    """Population means of one chunk's rows, for progress: eval return, training return, losses."""
+    """Population means of one chunk's rows, for progress: eval return, training return, every metric."""
 
     def mean(x):
         return float(np.nanmean(x)) if np.size(x) and not np.all(np.isnan(x)) else math.nan
@@ -165,18 +191,18 @@ def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, flo
         "eval/episode_return": mean(rows["evaluations"]["return"]),
         "train/episode_return": mean(rows["episodes"]["return"]),
         "train/episodes": int(np.size(rows["episodes"]["return"])),
-        **{f"losses/{k}": mean(rows["losses"][k]) for k in ("critic_loss", "actor_loss", "q_mean")},
+        **{f"losses/{k}": mean(v) for k, v in rows["losses"].items() if k not in LOSS_KEYS},
     }
 
 
-def final_params(state) -> dict:
-    """The four final networks and the best-evaluation actor of every member of a slice, as host arrays."""
-    return {name: jax.tree.map(np.array, to_host(tree)) for name, tree in _param_trees(state).items()}
+def final_params(state, networks: Sequence[str]) -> dict:
+    """The saved ``networks`` and the best-evaluation policy of every member of a slice, as host arrays."""
+    return {name: jax.tree.map(np.array, to_host(tree)) for name, tree in _param_trees(state, networks).items()}
 
 
-def _param_trees(state) -> dict:
+def _param_trees(state, networks: Sequence[str]) -> dict:
     agent = state.members.agent
-    return {**{name: getattr(agent, name) for name in PARAM_FIELDS}, "best_actor": state.members.best_actor}
+    return {**{name: getattr(agent, name) for name in networks}, BEST_POLICY: state.members.best_actor}
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -199,10 +225,10 @@ class _Position:
     seeds). ``slice == num_slices`` means the run is complete.
     """
 
+    records: Records
     slice: int = 0
     chunks_done: int = 0
     state: Any = None
-    records: Records = dataclasses.field(default_factory=Records)
     done_params: list = dataclasses.field(default_factory=list)  # final params of finished slices
 
 
@@ -227,18 +253,35 @@ def _save(directory, position: _Position, fingerprint: dict, num_slices: int, nu
     ckpt.save_checkpoint(directory, arrays, meta)
 
 
-def _load(directory, fingerprint: dict, state_template, params_template, slices) -> _Position | None:
+def _with_later_defaults(meta: dict) -> dict:
+    """A checkpoint's fingerprint with the config fields added since it was written at their defaults.
+
+    A field a checkpoint predates could not be swept either, so every member had its
+    default; a checkpoint of this version is returned as it is.
+    """
+    config = {**Config().to_dict(), **meta.get("config", {})}
+    members = len(meta.get("seeds", []))
+    defaults = {name: [float(np.float32(config[name]))] * members for name in SWEEPABLE_FIELDS}
+    return {**meta, "config": config, "hparams": {**defaults, **meta.get("hparams", {})}}
+
+
+def _load(directory, fingerprint: dict, state_template, params_template, slices, schema) -> _Position | None:
     loaded = ckpt.load_checkpoint(directory)
     if loaded is None:
         return None
     arrays, meta = loaded
-    differs = [k for k in fingerprint if meta.get(k) != fingerprint[k]]
+    stored = _with_later_defaults(meta)
+    differs = [k for k in fingerprint if stored.get(k) != fingerprint[k]]
     if differs:
         raise ckpt.CheckpointError(
             f"the checkpoint in {directory} belongs to another run ({', '.join(differs)} differ); "
             "remove it or use another directory"
         )
-    position = _Position(slice=meta["slice"], chunks_done=meta["chunks_done"], records=Records.from_arrays(arrays))
+    records, missing = Records.from_arrays(arrays, schema)
+    if missing:
+        warnings.warn(f"the checkpoint in {directory} predates the metric(s) {', '.join(missing)}: "
+                      "they are NaN for the chunks before this resume", ResumeWarning, stacklevel=3)
+    position = _Position(records, slice=meta["slice"], chunks_done=meta["chunks_done"])
     if meta["chunks_done"]:
         state = ckpt.unflatten_tree("state", arrays, state_template, leading=False)
         padded = slices[meta["slice"]][0].size
@@ -322,12 +365,13 @@ def run_population(
     fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_chunk))
     first = population.select(slices[0][0])
     state_template = jax.eval_shape(trainer.init, member_keys(first.seeds), first.hparams)
-    params_template = _param_trees(state_template)
+    params_template = _param_trees(state_template, trainer.algorithm.networks)
+    schema = tables(trainer.algorithm.metrics)
 
     position = None
     if checkpoint_dir is not None:
-        position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices)
-    position = position or _Position()
+        position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices, schema)
+    position = position or _Position(Records(schema))
 
     timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
     started = time.perf_counter()
@@ -352,7 +396,7 @@ def run_population(
 
             done = chunk_index + 1
             if done == config.num_chunks:  # close the slice before its checkpoint, so that the checkpoint says so
-                position.done_params.append(jax.tree.map(lambda x: x[:n_real], final_params(state)))
+                position.done_params.append(jax.tree.map(lambda x: x[:n_real], final_params(state, trainer.algorithm.networks)))
                 position.slice, position.chunks_done, position.state = slice_index + 1, 0, None
             else:
                 position.chunks_done, position.state = done, state

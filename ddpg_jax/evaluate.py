@@ -36,18 +36,19 @@ def gymnasium_id(env: str) -> str:
     return spec.gymnasium_id
 
 
-def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dict[str, np.ndarray]:
+def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0, trainer=None) -> dict[str, np.ndarray]:
     """Run every member's actor in Gymnasium: returns, lengths, terminated, each [members, episodes].
 
     ``actor_params`` has a leading member axis. All members' environments step in
-    lockstep so the actors run as one vmapped call per step.
+    lockstep so the actors run as one vmapped call per step. ``trainer`` is
+    ``make_train(config)``, built here if not given.
     """
     import gymnasium as gym
 
     from ddpg_jax.train import make_train
 
     reference = gymnasium_id(config.env)
-    trainer = make_train(config)
+    trainer = make_train(config) if trainer is None else trainer
     # [members] params x [members, episodes, obs] -> [members, episodes, action]
     act = jax.jit(jax.vmap(jax.vmap(trainer.act, in_axes=(None, 0))))
     members = jax.tree.leaves(actor_params)[0].shape[0]
@@ -75,19 +76,23 @@ def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0) -> dic
     return {"return": returns.reshape(shape), "length": lengths.reshape(shape), "terminated": terminated.reshape(shape)}
 
 
-POLICIES = {"final": "actor", "best": "best_actor"}  # --policy -> the saved network
+POLICIES = ("final", "best")  # --policy: the algorithm's policy network at the end of training, or its best_actor copy
 
 
-def load_actor(run_dir: str | Path, policy: str = "final"):
-    """Every member's saved actor: the final one, or the one of its best in-JAX evaluation."""
+def load_actor(run_dir: str | Path, policy: str, algorithm):
+    """Every member's saved policy network: the final one, or the one of its best in-JAX evaluation.
+
+    ``algorithm`` (a trainer's) names the saved network that acts."""
     from ddpg_jax.checkpoint import load_params
+    from ddpg_jax.driver import BEST_POLICY
 
     if policy not in POLICIES:
         raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+    name = algorithm.policy if policy == "final" else BEST_POLICY
     params = load_params(run_dir)
-    if POLICIES[policy] not in params:
-        raise ValueError(f"{run_dir} has no {POLICIES[policy]!r} in its params (trained by an older version); use --policy final")
-    return params[POLICIES[policy]]
+    if name not in params:
+        raise ValueError(f"{run_dir} has no {name!r} in its params (trained by an older version); use --policy final")
+    return params[name]
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,
@@ -98,16 +103,18 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     member's actor at its best in-JAX evaluation; chosen on the JAX environment, then
     measured here on fresh Gymnasium episodes)."""
     from ddpg_jax.run_dir import read_run_dir
+    from ddpg_jax.train import make_train
 
     spec, _ = read_run_dir(run_dir)
     population = spec.population()
-    actor = load_actor(run_dir, policy)
+    trainer = make_train(spec.config)
+    actor = load_actor(run_dir, policy, trainer.algorithm)
     ids = np.arange(population.size) if members is None else np.asarray(members)
     bad = ids[(ids < 0) | (ids >= population.size)]
     if bad.size:
         raise ValueError(f"member {int(bad[0])} does not exist (the run has members 0..{population.size - 1})")
     actor = jax.tree.map(lambda x: np.asarray(x)[ids], actor)
-    result = gymnasium_returns(spec.config, actor, episodes, seed)
+    result = gymnasium_returns(spec.config, actor, episodes, seed, trainer)
     table = pd.DataFrame(population.member_table()).set_index("member").loc[ids].reset_index()
     rows = []
     for i, member in enumerate(ids):

@@ -163,8 +163,14 @@ def steps_to_solve(curves: pd.DataFrame, threshold: float | None) -> pd.Series:
     return pd.Series(first, index=curves.index)
 
 
+def metric_names(loss_df: pd.DataFrame, population: Population) -> list[str]:
+    """The algorithm's metrics in a loss table: its columns after the member's and the step."""
+    keys = {*member_frame(population).columns, "step"}
+    return [c for c in loss_df.columns if c not in keys]
+
+
 def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Population, threshold: float | None) -> pd.DataFrame:
-    """One row per combination: final eval mean and 95% CI over seeds, solve statistics, final losses."""
+    """One row per combination: final eval mean and 95% CI over seeds, solve statistics, every metric's final mean."""
     curves = member_eval_curves(eval_df)
     final = curves.iloc[:, -1]
     solve_steps = steps_to_solve(curves, threshold)
@@ -179,7 +185,7 @@ def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Populati
         row["solve_threshold"] = np.nan if threshold is None else threshold
         row["solved_fraction"] = np.nan if threshold is None else float(solved.notna().mean())
         row["median_steps_to_solve"] = float(solved.median()) if solved.notna().any() else np.nan
-        for name in ("critic_loss", "actor_loss", "q_mean"):
+        for name in metric_names(loss_df, population):
             values = last_losses.reindex(ids)[name].to_numpy(np.float64)
             row[f"final_{name}"] = float(np.nanmean(values)) if np.isfinite(values).any() else np.nan
         rows.append(row)
@@ -191,14 +197,15 @@ def summary_markdown(summary: pd.DataFrame, swept: Sequence[str], title: str, th
     headers = ["#", *swept, "seeds", "final eval return", "95% CI"]
     if threshold is not None:
         headers += ["solved", "median steps to solve"]
-    headers += ["critic loss", "actor loss"]
+    metrics = [c.removeprefix("final_") for c in summary.columns if c.startswith("final_") and c != "final_eval_return"]
+    headers += [name.replace("_", " ") for name in metrics]
     lines = [f"## {title}", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for _, r in summary.iterrows():
         cells = [str(int(r["combination"])), *(f"{r[name]:g}" for name in swept), str(int(r["seeds"]))]
         cells += [_num(r["final_eval_return"]), f"[{_num(r['ci95_low'])}, {_num(r['ci95_high'])}]"]
         if threshold is not None:
             cells += [f"{r['solved_fraction']:.0%}", _num(r["median_steps_to_solve"], ",.0f")]
-        cells += [_num(r["final_critic_loss"], ".3g"), _num(r["final_actor_loss"], ".3g")]
+        cells += [_num(r[f"final_{name}"], ".3g") for name in metrics]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Final eval: mean over seeds of each seed's mean return at the last evaluation; 95% percentile-bootstrap CI over seeds."]
     if threshold is not None:

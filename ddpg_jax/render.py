@@ -123,7 +123,7 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
         drawable = [s.id for s in envs.REGISTRY.values() if s.render]
         raise ValueError(f"rendering {spec.config.env!r} is not supported ({', '.join(drawable)})")
     trainer = make_train(spec.config)
-    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, policy))
+    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, policy, trainer.algorithm))
     states, total = rollout(trainer, actor, steps, seed)
     frames = env_spec.render(trainer.env, states[::every])
     out = Path(out) if out else Path(run_dir) / f"member_{member}.gif"

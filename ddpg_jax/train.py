@@ -1,4 +1,4 @@
-"""The compiled trainer: rollout, noise, replay and DDPG updates in one ``lax.scan``.
+"""The compiled trainer: rollout, noise, replay and the algorithm's updates in one ``lax.scan``.
 
 ``make_train(config)`` fixes everything static at trace time and returns a
 :class:`Trainer` whose functions are pure and jit-compiled. Every function works on a
@@ -11,7 +11,10 @@ One training iteration of one member, read top to bottom in ``member_step``:
 2. step the member's ``num_envs`` environments (auto-reset on done);
 3. store ``(s, a, r, s', terminated)`` with the true final ``s'`` at a truncation;
 4. reset the noise of environments whose episode ended;
-5. after ``learning_starts``, ``updates_per_step`` DDPG updates on uniform minibatches.
+5. after ``learning_starts``, ``updates_per_step`` updates on uniform minibatches.
+
+The updates are ``config.algorithm``'s (:mod:`ddpg_jax.algorithms`): the trainer only
+calls its ``init``, ``update`` and ``act``, and keeps a copy of its ``policy`` network.
 
 ``chunk`` scans ``eval_every // num_envs`` iterations with the population vmapped
 *inside* the scan body (the iteration counter stays unbatched, so the warm-up branches
@@ -28,17 +31,16 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from ddpg_jax import algorithms
 from ddpg_jax import buffer as replay
 from ddpg_jax.config import Config, HParams
-from ddpg_jax.ddpg import AgentState, UpdateMetrics, init_agent, update
-from ddpg_jax.networks import Actor, Critic
 from ddpg_jax.noise import NoiseState, make_noise
 
 
 class MemberState(NamedTuple):
     """Everything one agent carries from step to step."""
 
-    agent: AgentState
+    agent: Any  # the algorithm's AgentState (params, optimiser states, ...)
     buffer: replay.BufferState
     noise: NoiseState  # leading [num_envs]
     env_state: Any  # leading [num_envs]
@@ -46,8 +48,8 @@ class MemberState(NamedTuple):
     episode_return: jax.Array  # [num_envs] return of the running episode so far
     episode_length: jax.Array  # [num_envs]
     key: jax.Array
-    # The actor at its best in-JAX evaluation so far (mean over eval_episodes), kept
-    # because DDPG can lose a solved policy later in training (the report's Fig. 9).
+    # The policy network at its best in-JAX evaluation so far (mean over eval_episodes),
+    # kept because DDPG can lose a solved policy later in training (the report's Fig. 9).
     best_actor: Any
     best_eval_return: jax.Array  # () -inf before the first evaluation
 
@@ -76,7 +78,7 @@ class EvalResult(NamedTuple):
 
 class ChunkMetrics(NamedTuple):
     episodes: EpisodeLog  # each [P, chunk_iterations, num_envs]
-    losses: UpdateMetrics  # each [P], means over the chunk's updates (NaN before learning)
+    losses: Any  # the algorithm's UpdateMetrics, each [P]: means over the chunk's updates (NaN before learning)
     evaluation: EvalResult  # each [P, eval_episodes], at the end of the chunk
 
 
@@ -87,11 +89,10 @@ class Trainer(NamedTuple):
     init: Callable  # (keys [P], HParams [P]) -> TrainState
     chunk: Callable  # (TrainState, HParams [P]) -> (TrainState, ChunkMetrics); donates the state
     train: Callable  # (keys [P], HParams [P]) -> (TrainState, ChunkMetrics stacked [num_chunks, ...])
-    act: Callable  # (actor params, obs) -> deterministic action
+    act: Callable  # (policy params, obs) -> deterministic action
     env: Any
     env_params: Any
-    actor_net: Any  # the flax modules, for code that applies the update or the policy itself
-    critic_net: Any
+    algorithm: algorithms.Algorithm  # its init, update and act, metrics type and saved networks
     unjitted: "PopulationFunctions"  # init/chunk/train before jit, for wrappers such as shard_map
 
 
@@ -114,15 +115,13 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
     high = jnp.broadcast_to(jnp.asarray(space.high, jnp.float32), (action_dim,))
     episode_steps = int(env_params.max_steps_in_episode)
 
-    actor_net = Actor(
-        config.hidden_sizes, config.activation, action_dim, tuple(map(float, low)), tuple(map(float, high)), config.layer_norm
-    )
-    critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
+    algorithm = algorithms.make(config, algorithms.Spaces(obs_dim, action_dim, tuple(map(float, low)), tuple(map(float, high))))
     n_envs = config.num_envs
     noise = make_noise(config.noise, action_dim, episode_steps, n_envs)
+    act = algorithm.act
 
-    def act(actor_params, obs):
-        return actor_net.apply(actor_params, obs)
+    def policy(agent):
+        return getattr(agent, algorithm.policy)
 
     def reset_envs(key):
         return jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), env_params)
@@ -134,7 +133,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
     def init_member(key: jax.Array, hp: HParams) -> MemberState:
         key, k_agent, k_env, k_noise = jax.random.split(key, 4)
         obs, env_state = reset_envs(k_env)
-        agent = init_agent(k_agent, actor_net, critic_net, obs_dim, action_dim, hp)
+        agent = algorithm.init(k_agent, hp)
         return MemberState(
             agent=agent,
             buffer=replay.init(config.buffer_size, obs_dim, action_dim),
@@ -144,27 +143,30 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             episode_return=jnp.zeros((n_envs,), jnp.float32),
             episode_length=jnp.zeros((n_envs,), jnp.int32),
             key=key,
-            best_actor=agent.actor,
+            best_actor=policy(agent),
             best_eval_return=jnp.float32(-jnp.inf),
         )
 
-    def learn(agent: AgentState, buffer: replay.BufferState, key: jax.Array, hp: HParams):
-        def one_update(agent, k):
-            return update(agent, replay.sample(buffer, k, config.batch_size), hp, actor_net, critic_net)
+    def learn(agent, buffer: replay.BufferState, key: jax.Array, hp: HParams):
+        def one_update(agent, keys):
+            k_sample, k_update = keys
+            return algorithm.update(agent, replay.sample(buffer, k_sample, config.batch_size), k_update, hp)
 
-        agent, metrics = jax.lax.scan(one_update, agent, jax.random.split(key, config.updates_per_step))
-        return agent, jax.tree.map(jnp.mean, metrics)
+        n = config.updates_per_step
+        keys = jax.random.split(key, 2 * n)  # the first n draw the minibatches, the next n go to the updates
+        agent, metrics = jax.lax.scan(one_update, agent, (keys[:n], keys[n:]))
+        return agent, jax.tree.map(jnp.nanmean, metrics)  # NaN: an update that leaves a part alone (TD3's actor)
 
     def skip_learning(agent, buffer, key, hp):
         nan = jnp.float32(jnp.nan)
-        return agent, UpdateMetrics(nan, nan, nan)
+        return agent, algorithm.metrics(*(nan for _ in algorithm.metrics._fields))
 
     def member_step(m: MemberState, hp: HParams, iteration: jax.Array):
         key, k_random, k_noise, k_env, k_reset, k_learn = jax.random.split(m.key, 6)
         steps_before = iteration * n_envs  # this member's environment steps so far
 
         # 1. act
-        policy_action = jax.vmap(act, in_axes=(None, 0))(m.agent.actor, m.obs)
+        policy_action = jax.vmap(act, in_axes=(None, 0))(policy(m.agent), m.obs)
         noisy_action, noise_state = jax.vmap(noise.sample, in_axes=(0, 0, None, 0, None, None))(
             m.noise, jax.random.split(k_noise, n_envs), hp, policy_action, low, high
         )
@@ -213,7 +215,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
 
         def body(carry, k):
             obs, env_state, ret, length, alive, terminated = carry
-            action = jax.vmap(act, in_axes=(None, 0))(m.agent.actor, obs.astype(jnp.float32))
+            action = jax.vmap(act, in_axes=(None, 0))(policy(m.agent), obs.astype(jnp.float32))
             obs, env_state, reward, term, trunc, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k, config.eval_episodes), env_state, action, env_params
             )
@@ -230,7 +232,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         improved = mean_return > m.best_eval_return  # strict: the earliest of equal evaluations stays
         m = m._replace(
             key=key,
-            best_actor=jax.tree.map(lambda new, old: jnp.where(improved, new, old), m.agent.actor, m.best_actor),
+            best_actor=jax.tree.map(lambda new, old: jnp.where(improved, new, old), policy(m.agent), m.best_actor),
             best_eval_return=jnp.maximum(mean_return, m.best_eval_return),
         )
         return m, EvalResult(ret.astype(jnp.float32), length, terminated)
@@ -267,8 +269,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         act=jax.jit(act),
         env=env,
         env_params=env_params,
-        actor_net=actor_net,
-        critic_net=critic_net,
+        algorithm=algorithm,
         unjitted=PopulationFunctions(init, chunk, train),
     )
 

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddpg_jax import ddpg
+from ddpg_jax.algorithms import ddpg
 from ddpg_jax.buffer import Transition
 from ddpg_jax.config import Config
 

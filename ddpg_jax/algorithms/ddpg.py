@@ -12,6 +12,9 @@ future, so its transition bootstraps from the true final observation.
 
 Learning rates are sweepable, so the optimisers are ``optax.inject_hyperparams(adam)``:
 the rate lives in the optimiser state, one per member of a population.
+
+The functions below take the networks explicitly; :func:`make` binds them into the
+trainer's :class:`~ddpg_jax.algorithms.base.Algorithm`.
 """
 
 from __future__ import annotations
@@ -22,8 +25,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from ddpg_jax.algorithms.base import Algorithm, Spaces
 from ddpg_jax.buffer import Transition
-from ddpg_jax.config import HParams
+from ddpg_jax.config import Config, HParams
+from ddpg_jax.networks import Actor, Critic
 
 
 class AgentState(NamedTuple):
@@ -36,9 +41,11 @@ class AgentState(NamedTuple):
 
 
 class UpdateMetrics(NamedTuple):
-    critic_loss: jax.Array
-    actor_loss: jax.Array
-    q_mean: jax.Array
+    """One update's scalars: the columns of losses.csv (means over a chunk's updates)."""
+
+    critic_loss: jax.Array  # mean (Q(s, a) - y)^2 on the minibatch
+    actor_loss: jax.Array  # -mean Q(s, mu(s)) under the updated critic
+    q_mean: jax.Array  # mean Q(s, a) on the minibatch: where overestimation shows
 
 
 def make_optimizer():
@@ -101,3 +108,24 @@ def update(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_
         critic_opt=critic_opt,
     )
     return agent, UpdateMetrics(critic_loss=c_loss, actor_loss=a_loss, q_mean=jnp.mean(q))
+
+
+def make(config: Config, spaces: Spaces) -> Algorithm:
+    """DDPG with the report's actor and critic (``config.hidden_sizes``, ``activation``, ``layer_norm``)."""
+    actor_net = Actor(config.hidden_sizes, config.activation, spaces.action_dim, spaces.low, spaces.high, config.layer_norm)
+    critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
+
+    def init(key: jax.Array, hp: HParams) -> AgentState:
+        return init_agent(key, actor_net, critic_net, spaces.obs_dim, spaces.action_dim, hp)
+
+    def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams):
+        del key  # DDPG's update is deterministic given the minibatch
+        return update(agent, batch, hp, actor_net, critic_net)
+
+    return Algorithm(
+        init=init,
+        update=update_bound,
+        act=actor_net.apply,
+        metrics=UpdateMetrics,
+        networks=("actor", "critic", "target_actor", "target_critic"),
+    )
