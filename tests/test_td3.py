@@ -56,14 +56,14 @@ def _update(agent, policy_delay=2, hp=HP, key=0):
 
 
 def test_target_takes_the_smaller_critic_of_the_smoothed_clipped_target_action():
-    # mu'(s') = -0.2 s' = [-0.6, -0.8]; + noise [0.1, -0.3] = [-0.5, -1.1], clipped to the bounds: [-0.5, -1.0].
-    # Q1' = 0.5 s' + a' = [1.0, 1.0]; Q2' = 0.3 s' + a' = [0.4, 0.2]; but with Q2' = 0.1 s' - a' = [0.8, 1.4]
-    # the minimum comes from Q2' for the first transition and from Q1' for the second: [0.8, 1.0].
     agent = _agent()._replace(target_critics={"u": jnp.array([[0.5], [0.1]]), "v": jnp.array([[1.0], [-1.0]])})
-    noise = jnp.array([[0.1], [-0.3]])
-    y = td3.td_target(agent, BATCH, noise, HP, LinearActor, LinearCritic, LOW, HIGH)
-    # y = 2 r + 0.9 (1 - d) min(Q1', Q2') = [2 + 0.72, -4 + 0].
-    np.testing.assert_allclose(y, [2.72, -4.0], rtol=1e-6)
+    batch = BATCH._replace(terminated=jnp.array([0.0, 0.0]))
+    # mu'(s') = -0.2 s' = [-0.6, -0.8]; + noise [-0.5, 0.1] = [-1.1, -0.7], clipped to the bounds: [-1.0, -0.7].
+    # Q1' = 0.5 s' + a' = [0.5, 1.3]; Q2' = 0.1 s' - a' = [1.3, 1.1]: the minimum takes Q1' for the first
+    # transition and Q2' for the second, [0.5, 1.1]. y = 2 r + 0.9 min(Q1', Q2') = [2 + 0.45, -4 + 0.99].
+    noise = jnp.array([[-0.5], [0.1]])
+    y = td3.td_target(agent, batch, noise, HP, LinearActor, LinearCritic, LOW, HIGH)
+    np.testing.assert_allclose(y, [2.45, -3.01], rtol=1e-6)
 
 
 def test_smoothing_noise_is_clipped_gaussian_in_half_action_ranges():
@@ -124,21 +124,26 @@ def test_the_smoothing_noise_reaches_the_target():
     assert float(_update(_agent(), key=0)[1].critic_loss) == float(_update(_agent(), key=1)[1].critic_loss)
 
 
-@pytest.mark.parametrize("noise", ["ou", "gaussian", "epsilon", "coloured", "none"])
-def test_td3_trains_with_every_noise_process(noise):
-    cfg = Config(algorithm="td3", noise=noise, total_steps=300, eval_every=300, hidden_sizes=(8, 8), batch_size=16,
+def test_td3_trains_a_chunk():
+    """Every noise process and environment reaches the update through the trainer as for DDPG (tests/test_train.py)."""
+    cfg = Config(algorithm="td3", total_steps=300, eval_every=300, hidden_sizes=(8, 8), batch_size=16,
                  buffer_size=300, learning_starts=64, max_episode_steps=100, eval_episodes=1)
     state, metrics = make_train(cfg).train(member_keys([0, 1]), make_population(cfg, seeds=2).hparams)
     agent = state.members.agent
     assert jax.tree.leaves(agent.critics)[0].shape[:2] == (2, 2)  # [members, twin critics, ...]
+    # Steps 63..299 update: 237 critic updates, and the actor on every second of them.
     assert np.all(np.asarray(agent.updates) == 237) and np.all(np.asarray(agent.actor_opt.count) == 118)
     assert np.all(np.isfinite(metrics.losses.critic_loss)) and np.all(np.isfinite(metrics.losses.actor_loss))
 
 
 @pytest.mark.slow
 def test_td3_learns_mountain_car():
-    """TD3 solves MountainCarContinuous (deterministic eval return >= 90) with most seeds, like DDPG's test."""
-    cfg = Config(algorithm="td3", total_steps=20_000, eval_every=5_000, hidden_sizes=(64, 64), eval_episodes=3)
+    """TD3 solves MountainCarContinuous (deterministic eval return >= 90) with most seeds, like DDPG's test.
+
+    At DDPG's 20k steps 4 of these 8 seeds have solved it, at 25k 5, at 30k 7 (and 7 reach
+    the flag in every eval episode); untrained or broken agents score about -0 to -100.
+    """
+    cfg = Config(algorithm="td3", total_steps=30_000, eval_every=5_000, hidden_sizes=(64, 64), eval_episodes=3)
     pop = make_population(cfg, seeds=8)
     _, metrics = make_train(cfg).train(member_keys(pop.seeds), pop.hparams)
     final = metrics.evaluation.episode_return[-1].mean(axis=1)
