@@ -246,3 +246,39 @@ def test_a_checkpoint_of_another_run_is_refused(tmp_path, population, trainer):
     ckpt.save_checkpoint(tmp_path, {}, {**driver.run_fingerprint(CONFIG, population, 3), "seeds": [9] * population.size})
     with pytest.raises(ckpt.CheckpointError, match="another run.*seeds"):
         driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
+
+
+# --------------------------------------------------------------------------- checkpoints of older versions
+NEW_FIELDS = ("algorithm", "policy_delay", "policy_noise", "noise_clip")  # Config fields added with the algorithm seam
+
+
+@pytest.mark.slow
+def test_a_checkpoint_that_predates_a_metric_and_config_fields_resumes(tmp_path, population, trainer, uninterrupted):
+    """A checkpoint without the q_mean records and without the config fields added since: it resumes, with
+    the same results, q_mean NaN for the chunks it holds, and a warning that says so."""
+    progress, _ = stop_after(4)
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, trainer=trainer)
+    arrays, meta = ckpt.load_checkpoint(tmp_path)
+    del arrays["records/losses/q_mean"]
+    meta["config"] = {k: v for k, v in meta["config"].items() if k not in NEW_FIELDS}
+    meta["hparams"] = {k: v for k, v in meta["hparams"].items() if k not in NEW_FIELDS}
+    ckpt.save_checkpoint(tmp_path, arrays, {k: v for k, v in meta.items() if k != "format"})
+    held = arrays["records/losses/member"].size
+
+    with pytest.warns(driver.ResumeWarning, match="predates the metric.*losses.q_mean"):
+        resumed = driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
+    assert_resumed_from(resumed, 4)
+    q_mean = resumed.losses["q_mean"]
+    assert np.isnan(q_mean[:held]).all() and held == 4 * 3  # four chunks of three members
+    np.testing.assert_array_equal(q_mean[held:], uninterrupted.losses["q_mean"][held:])
+    resumed.losses["q_mean"] = uninterrupted.losses["q_mean"]
+    assert_same_results(resumed, uninterrupted)
+
+
+def test_a_checkpoint_without_a_record_column_it_cannot_do_without_is_refused():
+    schema = driver.tables(make_train(CONFIG).algorithm.metrics)
+    arrays = driver.Records(schema).to_arrays()
+    del arrays["records/episodes/return"]
+    with pytest.raises(ckpt.CheckpointError, match="has no episodes.return records"):
+        driver.Records.from_arrays(arrays, schema)
