@@ -336,7 +336,8 @@ def run_population(
         ``slice``, ``num_slices``, ``members``, the slice's
         ``eval/episode_return``, ``train/episode_return``, ``train/episodes``,
         ``losses/*`` and ``time/chunk_seconds``, ``time/env_steps_per_second``,
-        ``time/agent_steps_per_second``. Raising ``KeyboardInterrupt`` from it stops
+        ``time/agent_steps_per_second``; and ``records``, the chunk's rows of every table
+        (what :mod:`ddpg_jax.loggers` writes). Raising ``KeyboardInterrupt`` from it stops
         the run like Ctrl-C, after the chunk's checkpoint.
       checkpoint_dir: where ``checkpoint.npz`` lives. If it already holds a checkpoint
         of this same run (config, seeds, hyperparameters), training continues from it;
@@ -413,7 +414,7 @@ def run_population(
                     "env_steps": done * config.eval_every, "env_steps_total": config.total_steps,
                     "agent_steps": agent_steps, **steps,
                     "slice": slice_index, "num_slices": len(slices), "members": n_real,
-                    **chunk_summary(rows),
+                    **chunk_summary(rows), "records": rows,
                     "time/chunk_seconds": seconds,
                     "time/env_steps_per_second": config.eval_every / seconds,
                     "time/agent_steps_per_second": n_real * config.eval_every / seconds,

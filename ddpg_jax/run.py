@@ -24,10 +24,11 @@ import shutil
 import sys
 import time
 import types
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TextIO
 
-from ddpg_jax import checkpoint, driver, outputs, sharding
+from ddpg_jax import checkpoint, driver, loggers, outputs, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
@@ -331,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
                              "DDPG_JAX_NUM_PROCESSES, DDPG_JAX_PROCESS_ID); every host runs the same command, process 0 writes")
+    parser.add_argument("--log", action="append", default=[], choices=sorted(loggers.BACKENDS),
+                        help="also write each chunk's evaluations and losses to TensorBoard (RUN_DIR/tensorboard) or "
+                             "Weights & Biases (RUN_DIR/wandb; WANDB_PROJECT, WANDB_MODE=offline, ...); repeatable")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
     return parser
@@ -355,6 +359,9 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
+    for name in args.log:
+        if (why := loggers.missing_backend(name)) is not None:
+            raise UsageError(why)
     if args.resume is not None:
         conflicting = {
             "a config file": args.config_file is not None,
@@ -421,9 +428,12 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"{f' ({resumed_from})' if resumed_from else ''} -> {run_dir}; the first chunk includes compilation"
         )
     deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
+    live = None
+    if args.log and sharding.is_writer():
+        live = loggers.ChunkLogger(loggers.make_loggers(args.log, run_dir, plan.spec.to_json()), population, then=progress)
     try:
         result = driver.run_population(
-            config, population, progress_fn=progress, checkpoint_dir=run_dir,
+            config, population, progress_fn=live or progress, checkpoint_dir=run_dir,
             checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
             stop_fn=None if deadline is None else (lambda: time.monotonic() > deadline),
         )
@@ -441,6 +451,9 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        if live is not None:
+            live.close()
     t = result.timings
     print(markdown)
     if not args.quiet and t["chunks"]:
@@ -490,7 +503,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     _enable_compile_cache(args)
+    warnings.showwarning = _one_line_for_ours
     return execute(plan, args, argv)
+
+
+def _one_line_for_ours(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """The driver's own warnings (e.g. a resume from an older checkpoint) as one ``warning:`` line."""
+    if issubclass(category, driver.ResumeWarning):
+        print(f"warning: {message}", file=sys.stderr)
+    else:
+        _default(message, category, filename, lineno, file, line)
 
 
 if __name__ == "__main__":

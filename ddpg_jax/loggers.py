@@ -1,0 +1,142 @@
+"""Live logging to TensorBoard or Weights & Biases, written from the host between chunks.
+
+    python -m ddpg_jax.run sweep.py --log tensorboard      # RUN_DIR/tensorboard: tensorboard --logdir RUN_DIR/tensorboard
+    python -m ddpg_jax.run sweep.py --log wandb            # WANDB_PROJECT (default ddpg-jax), WANDB_MODE=offline, ...
+
+Both are optional (``pip install "ddpg-jax[tensorboard]"``, ``"ddpg-jax[wandb]"``) and off
+by default. After every chunk, never inside the compiled program, the chunk's records
+(the rows that ``eval.csv`` and ``losses.csv`` get) become scalars at the chunk's
+environment step per member:
+
+* per member ``k``: ``eval/return/member_k`` (the mean over its evaluation episodes) and,
+  for each of the algorithm's metrics, ``losses/<metric>/member_k``;
+* per combination ``c``: ``<name>/combination_c/mean``, ``.../ci95_low`` and
+  ``.../ci95_high``, the mean over its seeds and its 95% bootstrap CI (as in the summary;
+  with ``members_per_chunk``, over the seeds in the chunk's slice).
+
+The run's spec (config, sweep, seeds, ...) is the hyperparameters: TensorBoard's
+hparams and a ``config`` text, W&B's run config.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ddpg_jax.outputs import bootstrap_mean_ci
+from ddpg_jax.population import Population
+
+BACKENDS = {"tensorboard": "tensorboardX", "wandb": "wandb"}  # --log choice -> the module it needs
+
+
+def missing_backend(name: str) -> str | None:
+    """Why ``--log name`` cannot run here, or None when it can."""
+    module = BACKENDS[name]
+    if importlib.util.find_spec(module) is None:
+        return f"--log {name} needs {module}: pip install \"ddpg-jax[{name}]\""
+    return None
+
+
+def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: Population) -> dict[str, float]:
+    """One chunk's evaluations and metrics as scalars, per member and per combination (see the module docstring)."""
+    evals, losses = records["evaluations"], records["losses"]
+    per_member = {"eval/return": _mean_by_member(evals["member"], evals["return"])}
+    for name, values in losses.items():
+        if name not in ("member", "step"):
+            per_member[f"losses/{name}"] = dict(zip(losses["member"].tolist(), np.asarray(values, np.float64)))
+    scalars = {}
+    for name, by_member in per_member.items():
+        for member, value in sorted(by_member.items()):
+            scalars[f"{name}/member_{member}"] = float(value)
+        for c in sorted({int(population.combination[m]) for m in by_member}):
+            values = np.array([v for m, v in by_member.items() if population.combination[m] == c])
+            if np.isnan(values).all():  # e.g. the losses before learning starts
+                continue
+            mean, low, high = bootstrap_mean_ci(values)
+            scalars.update({f"{name}/combination_{c}/mean": mean, f"{name}/combination_{c}/ci95_low": low,
+                            f"{name}/combination_{c}/ci95_high": high})
+    return scalars
+
+
+def _mean_by_member(members: np.ndarray, values: np.ndarray) -> dict[int, float]:
+    return {int(m): float(np.mean(values[members == m])) for m in np.unique(members)}
+
+
+def hyperparameters(spec: Mapping[str, Any]) -> dict[str, float | str | bool]:
+    """A run's spec (``RunSpec.to_json()``) as flat scalars: every config field, and the sweep's shape."""
+    flat = {}
+    for name, value in spec["config"].items():
+        flat[name] = ",".join(map(str, value)) if isinstance(value, (list, tuple)) else value
+    flat["sweep"] = json.dumps(spec["sweep"])
+    flat["seeds"] = spec["seeds"]
+    return flat
+
+
+class TensorBoardLogger:
+    """Event files in ``RUN_DIR/tensorboard`` (tensorboardX: no TensorFlow needed)."""
+
+    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any]):
+        from tensorboardX import SummaryWriter
+        from tensorboardX.summary import hparams
+
+        self.writer = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+        for summary in hparams(hyperparameters(spec), {"eval/return/mean": math.nan}):
+            self.writer.file_writer.add_summary(summary)
+        self.writer.add_text("config", "```json\n" + json.dumps(spec, indent=1) + "\n```")
+
+    def log(self, step: int, scalars: Mapping[str, float]) -> None:
+        for tag, value in scalars.items():
+            self.writer.add_scalar(tag, value, step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class WandbLogger:
+    """A W&B run in ``RUN_DIR/wandb``, configured by W&B's own variables (WANDB_PROJECT, WANDB_MODE, ...)."""
+
+    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any]):
+        import wandb
+
+        self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "ddpg-jax"), name=spec["name"], dir=str(run_dir),
+                              config=dict(spec))
+        self.run.define_metric("env_steps")
+        self.run.define_metric("*", step_metric="env_steps")
+
+    def log(self, step: int, scalars: Mapping[str, float]) -> None:
+        self.run.log({"env_steps": step, **scalars})
+
+    def close(self) -> None:
+        self.run.finish()
+
+
+LOGGERS = {"tensorboard": TensorBoardLogger, "wandb": WandbLogger}
+
+
+class ChunkLogger:
+    """A driver ``progress_fn`` that writes each chunk's scalars to ``loggers``, then calls ``then``."""
+
+    def __init__(self, loggers: Sequence[Any], population: Population, then: Callable | None = None):
+        self.loggers, self.population, self.then = list(loggers), population, then
+
+    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
+        scalars = chunk_scalars(metrics["records"], self.population)
+        for logger in self.loggers:
+            logger.log(metrics["env_steps"], scalars)
+        if self.then is not None:
+            self.then(step, metrics)
+
+    def close(self) -> None:
+        for logger in self.loggers:
+            logger.close()
+
+
+def make_loggers(names: Sequence[str], run_dir: str | Path, spec: Mapping[str, Any]) -> list:
+    return [LOGGERS[name](run_dir, spec) for name in dict.fromkeys(names)]
