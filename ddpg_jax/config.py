@@ -94,12 +94,12 @@ class Config:
     """Everything that defines a run. See the module docstring for static vs sweepable."""
 
     # ---- environment (static) ----
-    env: str = _static("MountainCarContinuous-v0", "environment: a name in envs.REGISTRY (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id> or brax:<name>", _env_name)
+    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id> or brax:<name>", _env_name)
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
 
     # ---- algorithm (static) ----
-    algorithm: str = _static("ddpg", "ddpg (one critic, as in the report) or td3 (twin critics, target smoothing, delayed actor)", _algorithm_name)
+    algorithm: str = _static("ddpg", "ddpg (as in the report) or td3 (twin critics, target smoothing, delayed actor)", _algorithm_name)
     policy_delay: int = _static(2, "td3: one actor and target update per this many critic updates (DDPG ignores it)", _positive)
 
     # ---- schedule (static) ----
@@ -127,8 +127,8 @@ class Config:
     reward_scale: float = _sweepable(1.0, "multiplies rewards stored in the buffer (not the reported returns)", _positive)
 
     # ---- td3's target policy smoothing (sweepable; DDPG ignores them) ----
-    policy_noise: float = _sweepable(0.2, "td3: std of the Gaussian noise on the target action, in half action ranges", _non_negative)
-    noise_clip: float = _sweepable(0.5, "td3: the target action's noise is clipped to +-noise_clip half action ranges", _non_negative)
+    policy_noise: float = _sweepable(0.2, "td3: std of the target action's Gaussian noise, in half action ranges", _non_negative)
+    noise_clip: float = _sweepable(0.5, "td3: the target action's noise is clipped to +-this, in half action ranges", _non_negative)
 
     # ---- exploration (sweepable) ----
     ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to (the report's Table I: 0.1)")

@@ -397,7 +397,8 @@ def run_population(
 
             done = chunk_index + 1
             if done == config.num_chunks:  # close the slice before its checkpoint, so that the checkpoint says so
-                position.done_params.append(jax.tree.map(lambda x: x[:n_real], final_params(state, trainer.algorithm.networks)))
+                params = final_params(state, trainer.algorithm.networks)
+                position.done_params.append(jax.tree.map(lambda x: x[:n_real], params))  # noqa: B023 (mapped at once)
                 position.slice, position.chunks_done, position.state = slice_index + 1, 0, None
             else:
                 position.chunks_done, position.state = done, state

@@ -117,7 +117,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     result = gymnasium_returns(spec.config, actor, episodes, seed, trainer)
     table = pd.DataFrame(population.member_table()).set_index("member").loc[ids].reset_index()
     rows = []
-    for i, member in enumerate(ids):
+    for i in range(len(ids)):
         for e in range(episodes):
             rows.append({**table.iloc[i].to_dict(), "episode": e, "return": result["return"][i, e],
                          "length": int(result["length"][i, e]), "terminated": bool(result["terminated"][i, e])})

@@ -21,7 +21,6 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from ddpg_jax import outputs  # noqa: E402
@@ -40,7 +39,7 @@ def curves(run_dir: Path, q: bool = False):
     members = pd.DataFrame(record["members"]).set_index("member")
     swept = [c for c in members.columns if c not in ("combination", "seed")]
     out = []
-    for c, group in members.groupby("combination"):
+    for _, group in members.groupby("combination"):
         combo = {name: group[name].iloc[0] for name in swept}
         block = per_member.loc[per_member.index.intersection(group.index)]
         out.append((outputs.combination_label(combo) if combo else "", block.columns.to_numpy(), block.to_numpy()))

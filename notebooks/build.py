@@ -11,7 +11,6 @@ overrides it, which is how the test suite runs them tiny.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 

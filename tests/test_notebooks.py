@@ -1,7 +1,6 @@
 """The notebooks run top to bottom at their tiny size on the CPU (the committed ones are built from notebooks/build.py)."""
 
 import importlib.util
-import os
 from pathlib import Path
 
 import nbformat
