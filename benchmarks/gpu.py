@@ -8,7 +8,11 @@
 * rejax: TD3 configured as DDPG (see ``benchmarks/rejax_td3.py``), in its own interpreter;
 * swimmer_vs_mountaincar: the trainer on Swimmer-v5 and on MountainCar, population by
   population in one run (a Swimmer agent should cost what a MountainCar agent costs),
-  with the Swimmer's update ceiling.
+  with the Swimmer's update ceiling;
+* td3: the same algorithm on both sides, our ``Config(algorithm="td3")`` against rejax's TD3
+  as published (2 critics, policy delay 2, target noise 0.2 clipped at 0.5), at each of
+  ``--rejax-hidden``'s widths, with rejax's settings (batch 128, buffer 50000, Adam 1e-3,
+  Gaussian exploration 0.3) on our side.
 
     python benchmarks/gpu.py --part mountaincar --populations 1,16,128,1024,4096
     python benchmarks/gpu.py --part swimmer_vs_mountaincar --populations 1,1024,4096
@@ -16,12 +20,14 @@
     python benchmarks/gpu.py --part physics --populations 1,16,256,1024 --chunk-steps 100
     python benchmarks/gpu.py --part rejax --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
     python benchmarks/gpu.py --part scaling --populations 4096     # devices x agent-steps/s
+    python benchmarks/gpu.py --part td3 --populations 1,16,128,1024,4096 --rejax-site /tmp/rejax_site
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -38,8 +44,8 @@ import envs  # noqa: E402
 from ddpg_jax import Config  # noqa: E402
 
 
-def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool):
-    config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
+def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fields):
+    config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0, **fields)
     env, params = envs.make(env_name)
     obs_dim = env.observation_space(params).shape[0]
     action_dim = env.action_space(params).shape[0]
@@ -127,10 +133,10 @@ def scaling_rows(populations, chunk_steps: int):
     return rows
 
 
-def rejax_rows(populations, steps: int, site: str, hidden: str):
+def rejax_rows(populations, steps: int, site: str, hidden: str, td3: bool = False):
     env = dict(os.environ, PYTHONPATH=f"{site}:{os.environ.get('PYTHONPATH', '')}")
     cmd = [sys.executable, str(Path(__file__).parent / "rejax_td3.py"), "--populations", ",".join(map(str, populations)),
-           "--steps", str(steps), "--hidden", hidden]
+           "--steps", str(steps), "--hidden", hidden, *(["--td3"] if td3 else [])]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     rows = []
     for line in out.stdout.splitlines():
@@ -144,9 +150,25 @@ def rejax_rows(populations, steps: int, site: str, hidden: str):
     return rows
 
 
+def td3_rows(populations, chunk_steps: int, site: str, hidden: str):
+    """TD3 against TD3: rejax's (in its own interpreter, first, before this process touches the GPU), then ours."""
+    theirs = {(r["rejax TD3 hidden"], r["population"]): r for r in rejax_rows(populations, chunk_steps * 2, site, hidden, td3=True)}
+    rows = []
+    for width in [int(h) for h in hidden.split(",")]:
+        fields = dict(algorithm="td3", hidden_sizes=(width, width), noise="gaussian", gaussian_sigma=0.3, actor_lr=1e-3, critic_lr=1e-3)
+        for ours in ours_rows("MountainCarContinuous-v0", populations, chunk_steps, physics=False, **fields):
+            rejax = theirs.get((f"{width}x{width}", ours["population"]), {})
+            rows.append({"TD3 hidden": f"{width}x{width}", "population": ours["population"],
+                         "ours agent-steps/s": ours["ours agent-steps/s"], "rejax agent-steps/s": rejax.get("agent-steps/s", math.nan),
+                         "ours / rejax": ours["ours agent-steps/s"] / rejax.get("agent-steps/s", math.nan),
+                         "ours update ceiling": ours["update ceiling"], "ours compile s": ours["compile s"],
+                         "rejax compile s": rejax.get("compile s", math.nan)})
+    return rows
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["mountaincar", "swimmer", "swimmer_vs_mountaincar", "physics", "rejax", "scaling"],
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "swimmer_vs_mountaincar", "physics", "rejax", "scaling", "td3"],
                         required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
@@ -163,8 +185,12 @@ def main(argv=None):
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=1))
         return
+    if args.part == "td3":  # runs rejax's subprocess before anything here touches the GPU, header() included
+        rows = td3_rows(pops, args.chunk_steps, args.rejax_site, args.rejax_hidden)
     header(f"benchmarks/gpu.py --part {args.part}")
-    if args.part == "mountaincar":
+    if args.part == "td3":
+        pass  # measured above
+    elif args.part == "mountaincar":
         rows = ours_rows("MountainCarContinuous-v0", pops, args.chunk_steps, physics=False)
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
@@ -172,7 +198,7 @@ def main(argv=None):
         rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps)
     elif args.part == "physics":
         rows = physics_rows(pops, args.chunk_steps)
-    else:  # one row per device count: on one GPU, one row
+    else:  # scaling: one row per device count; on one GPU, one row
         rows = scaling_rows(pops, args.chunk_steps)
     print_table(rows)
     if args.json:
