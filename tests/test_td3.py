@@ -150,3 +150,14 @@ def test_td3_learns_mountain_car():
     reached = metrics.evaluation.terminated[-1].all(axis=1)
     assert (final >= 90).sum() >= 5, final
     assert reached.sum() >= 6, (final, reached)
+
+
+def test_the_td3_swimmer_experiment_is_rl_zoos_td3():
+    from pathlib import Path
+
+    from ddpg_jax import run
+
+    spec = run.load_config_file(Path(__file__).resolve().parents[1] / "experiments" / "td3_swimmer.py")
+    c = spec.config
+    assert (c.env, c.algorithm, c.gamma, c.hidden_sizes, spec.seeds) == ("Swimmer-v5", "td3", 0.9999, (256, 256), 8)
+    assert c.updates_per_step == c.num_envs  # one update per environment step
