@@ -5,7 +5,7 @@ Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
     config.json         the resolved config, sweep, seeds, member table, versions, device, command
     episodes.csv        one row per finished training episode
     eval.csv            one row per deterministic evaluation episode
-    losses.csv          one row per member and chunk: the chunk's mean losses
+    losses.csv          one row per member and chunk: the chunk's mean of each of the algorithm's metrics
     summary.csv/.md     one row per combination (the .md is what the terminal shows)
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps

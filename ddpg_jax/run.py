@@ -314,7 +314,7 @@ exit status: 0 done, 2 bad input (nothing written), 130 interrupted or past --ti
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="python -m ddpg_jax.run",
-        description="Train a population of DDPG agents (seeds x swept hyperparameters) in one compiled program.",
+        description="Train a population of DDPG or TD3 agents (seeds x swept hyperparameters) in one compiled program.",
         epilog=CONFIG_FILE_HELP + "\n\n" + fields_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -290,3 +290,10 @@ def test_compare_draws_runs_side_by_side_and_refuses_an_unfinished_one(finished_
     assert compare.main([str(finished_run), str(tmp_path), "--out", str(tmp_path / "x.png")]) == 2
     assert "has no eval.csv" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_the_drivers_resume_warning_is_one_line(capsys):
+    from ddpg_jax import driver
+
+    run._one_line_for_ours("the checkpoint predates the metric(s) losses.q_max", driver.ResumeWarning, "driver.py", 1)
+    assert capsys.readouterr().err == "warning: the checkpoint predates the metric(s) losses.q_max\n"
