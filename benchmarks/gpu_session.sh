@@ -50,6 +50,9 @@ part_rejax() {  # ours and rejax's TD3 at the same 256x256 networks, same card, 
     run ours_mountaincar 120 python3 benchmarks/gpu.py --part mountaincar --populations 1,1024 --chunk-steps 500
     run rejax 150 python3 benchmarks/gpu.py --part rejax --populations 1,1024 --chunk-steps 500 --rejax-hidden 256
 }
+part_td3() {  # our TD3 and rejax's TD3 as published: the same algorithm, the same networks, same card, same call
+    run td3 300 python3 benchmarks/gpu.py --part td3 --populations 1,1024 --chunk-steps 500 --rejax-hidden 256
+}
 
 part_report() {  # the report's Swimmer figures at full size and swimmer_best over 32 seeds, evaluated on Gymnasium
     local dir=/tmp/report
@@ -71,5 +74,5 @@ if [ "${1:-}" = "--" ]; then
     exit 0
 fi
 parts=("$@")
-[ ${#parts[@]} -eq 0 ] && parts=(physics kernels trainer profile rejax)
+[ ${#parts[@]} -eq 0 ] && parts=(physics kernels trainer profile rejax td3)
 for p in "${parts[@]}"; do "part_$p"; done
