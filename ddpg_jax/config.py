@@ -94,7 +94,7 @@ class Config:
     """Everything that defines a run. See the module docstring for static vs sweepable."""
 
     # ---- environment (static) ----
-    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id> or brax:<name>", _env_name)
+    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, mjx:Swimmer-v5...), gymnax:<id>, brax:<name>", _env_name)
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
 

@@ -32,9 +32,13 @@ class EnvSpec(NamedTuple):
 
 
 def _swimmer(**kwargs):
-    from envs.swimmer import Swimmer  # MJX model building is deferred until asked for
+    from envs.swimmer import Swimmer  # MuJoCo model building is deferred until asked for
 
     return Swimmer(**kwargs)
+
+
+def _swimmer_mjx(**kwargs):
+    return _swimmer(physics="mjx", **kwargs)
 
 
 def _gymnax(env_id: str) -> Callable[..., Any]:
@@ -52,6 +56,8 @@ REGISTRY: dict[str, EnvSpec] = {
         EnvSpec("MountainCarContinuous-v0", MountainCarContinuous, solve_threshold=90.0,
                 gymnasium_id="MountainCarContinuous-v0", render=render.mountain_car, fps=30),
         EnvSpec("Swimmer-v5", _swimmer, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
+        # The same Swimmer on MuJoCo MJX instead of the closed form (envs/swimmer.py says which to use).
+        EnvSpec("mjx:Swimmer-v5", _swimmer_mjx, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
         EnvSpec("Pendulum-v1", _gymnax("Pendulum-v1"), gymnasium_id="Pendulum-v1"),
     )
 }

@@ -321,7 +321,7 @@ def test_trained_gait_lands_on_mujoco(ours_free_run):
     assert ret > 300  # it is a real gait (Gymnasium's return)
 
     # Closed loop on the closed form alone, against C MuJoCo's converged closed loop.
-    x, y = before[0].copy(), before[0].copy()
+    x = before[0].copy()
     d = mj_data(CONVERGED, x[:5], x[5:])
     worst = 0.0
     for _ in range(1000):
@@ -417,5 +417,15 @@ def test_refuses_models_outside_the_family(tmp_path, replacements, match):
 
 
 def test_swimmer_uses_the_closed_form_by_default():
+    """``Swimmer-v5`` is the closed form; ``mjx:Swimmer-v5`` the same environment on MJX,
+    known to the config and evaluated against the same Gymnasium environment."""
+    import envs
+    from ddpg_jax import Config
+
     env = Swimmer()
     assert env.physics == "closed_form" and env.chain == planar_chain.chain_from_model(env.mj_model)
+    assert envs.make("Swimmer-v5")[0].physics == "closed_form"
+    mjx_env, params = envs.make("mjx:Swimmer-v5", max_episode_steps=50)
+    assert mjx_env.physics == "mjx" and params.max_steps_in_episode == 50
+    assert Config(env="mjx:Swimmer-v5").env == "mjx:Swimmer-v5"
+    assert envs.REGISTRY["mjx:Swimmer-v5"].gymnasium_id == envs.REGISTRY["Swimmer-v5"].gymnasium_id == "Swimmer-v5"
