@@ -33,11 +33,11 @@ run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt
 }
 
 part_physics() {  # the closed-form Swimmer alone: straight-line program, then loops; MJX and Gymnasium beside it
-    run physics 240 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll false,true --steps 1000 \
+    run physics 200 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll false,true --steps 1000 \
         --mjx-batches 1 --mjx-steps 20 --gymnasium-steps 20000
 }
 part_kernels() {  # kernels per env step of the closed form at batch 1 (MJX: about 2,900)
-    run kernels 90 python3 benchmarks/op_profile.py --program physics --population 1 --steps 200 --executions 2
+    run kernels 60 python3 benchmarks/op_profile.py --program physics --population 1 --steps 200 --executions 2
 }
 part_trainer() {  # a Swimmer agent against a MountainCar agent, Table I networks, with the update ceiling
     run trainer 240 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --populations 1,1024,4096 --chunk-steps 500

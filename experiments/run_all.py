@@ -14,6 +14,10 @@ Fig. 12) are drawn.
 
     python experiments/run_all.py --out runs/report                       # everything
     python experiments/run_all.py --out runs/report --only table1_fig9,fig8_theta --parallel 2
+    python experiments/run_all.py --out runs/report_small --seeds 4 --set hidden_sizes=64,64   # a labelled smaller size
+
+``--seeds`` and ``--set`` change every new run alike (each run's ``config.json`` records its
+command), for a reduced-size report on a machine that cannot afford the full one.
 """
 
 from __future__ import annotations
@@ -64,18 +68,22 @@ def status(run_dir: Path) -> str:
     return "new"
 
 
-def command(name: str, out: Path, time_limit: float | None = None) -> list[str]:
+def command(name: str, out: Path, time_limit: float | None = None, overrides: tuple[str, ...] = ()) -> list[str]:
+    """The ``ddpg_jax.run`` command line of one experiment: a new run, or the resumption of a stopped one.
+
+    ``overrides`` (command-line arguments such as ``--seeds 4``) go to new runs only: a
+    resumed run continues with the settings it was started with."""
     file, extra = EXPERIMENTS[name]
     run_dir = out / name
     limit = [] if time_limit is None else ["--time-limit", f"{time_limit:g}"]
     if status(run_dir) == "interrupted":  # a resumed run keeps its checkpoint cadence, not its overrides
         cadence = extra[extra.index("--checkpoint-every"):][:2] if "--checkpoint-every" in extra else []
         return [sys.executable, "-m", "ddpg_jax.run", "--resume", str(run_dir), "--quiet", *cadence, *limit]
-    return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra, *limit]
+    return [sys.executable, "-m", "ddpg_jax.run", str(HERE / file), "--out", str(run_dir), "--quiet", *extra, *overrides, *limit]
 
 
 def run_experiments(names: list[str], out: Path, parallel: int, time_limit: float | None,
-                    on_done: Callable[[str], None] = lambda name: None) -> dict[str, int]:
+                    on_done: Callable[[str], None] = lambda name: None, overrides: tuple[str, ...] = ()) -> dict[str, int]:
     """Run ``names`` at most ``parallel`` at a time; returns each one's exit status.
 
     ``on_done(name)`` is called as soon as a run has finished its results, while the others
@@ -88,7 +96,7 @@ def run_experiments(names: list[str], out: Path, parallel: int, time_limit: floa
         while pending and len(running) < parallel:
             name = pending.pop(0)
             log = open(out / f"{name}.log", "a")
-            proc = subprocess.Popen(command(name, out, time_limit), stdout=log, stderr=subprocess.STDOUT, env=env)
+            proc = subprocess.Popen(command(name, out, time_limit, overrides), stdout=log, stderr=subprocess.STDOUT, env=env)
             running[name] = (proc, time.monotonic(), log)
             print(f"[start] {name}", flush=True)
         time.sleep(1.0)
@@ -117,6 +125,9 @@ def main(argv=None) -> int:
     parser.add_argument("--parallel", type=int, default=1, help="experiments at once on the device (default 1)")
     parser.add_argument("--time-limit", type=float, help="seconds per run before it stops at a chunk boundary (resumable)")
     parser.add_argument("--episodes", type=int, default=10, help="Gymnasium evaluation episodes per member")
+    parser.add_argument("--seeds", type=int, help="seeds per combination for every new run (default: each config's own)")
+    parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                        help="a config override for every new run (repeatable), as ddpg_jax.run --set")
     args = parser.parse_args(argv)
     names = args.only.split(",") if args.only else list(EXPERIMENTS)
     unknown = [n for n in names if n not in EXPERIMENTS]
@@ -136,7 +147,8 @@ def main(argv=None) -> int:
         if status(args.out / name) == "done":
             evaluate(name)
     todo = [n for n in names if status(args.out / n) != "done"]
-    codes = run_experiments(todo, args.out, args.parallel, args.time_limit, on_done=evaluate)
+    overrides = (*(["--seeds", str(args.seeds)] if args.seeds else []), *[a for kv in args.set for a in ("--set", kv)])
+    codes = run_experiments(todo, args.out, args.parallel, args.time_limit, on_done=evaluate, overrides=tuple(overrides))
     for proc, log in evaluations:
         proc.wait()
         log.close()

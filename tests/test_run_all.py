@@ -50,6 +50,23 @@ def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):
     assert run_all.command("x", tmp_path, time_limit=90)[-2:] == ["--time-limit", "90"]
 
 
+def test_overrides_reach_new_runs_only(tmp_path, monkeypatch):
+    """``--seeds``/``--set`` of run_all go to every new run after its own arguments (so they
+    win), and never to a resumed one, which continues with the settings it started with."""
+    monkeypatch.setitem(run_all.EXPERIMENTS, "x", ("x.py", ["--set", "tau=0.5"]))
+    overrides = ("--seeds", "4", "--set", "hidden_sizes=64,64")
+    cmd = run_all.command("x", tmp_path, overrides=overrides)
+    assert cmd[cmd.index("tau=0.5") + 1 :][: len(overrides)] == list(overrides)
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "config.json").write_text("{}")
+    assert not set(overrides) & set(run_all.command("x", tmp_path, overrides=overrides))
+    from ddpg_jax import run  # the CLI parses them as it parses its own
+
+    args = run.build_parser().parse_args([str(ROOT / "experiments" / "fig10_swimmer_theta_sigma.py"), *overrides])
+    spec = run.apply_overrides(run.load_config_file(args.config_file), run.parse_assignments(args.assignments), args.seeds)
+    assert spec.seeds == 4 and spec.config.hidden_sizes == (64, 64)
+
+
 def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
     (tmp_path / "tiny.py").write_text(TINY)
     monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), []),
