@@ -31,6 +31,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -38,7 +39,7 @@ import jax
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import header, print_table  # noqa: E402
 from env_throughput import jax_env_rate  # noqa: E402
-from train_throughput import trainer_rate, update_ceiling  # noqa: E402
+from train_throughput import chunk_timer, trainer_rate, update_ceiling, update_ceiling_program  # noqa: E402
 
 import envs  # noqa: E402
 from ddpg_jax import Config  # noqa: E402
@@ -65,22 +66,37 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
     return rows
 
 
-def swimmer_vs_mountaincar_rows(populations, chunk_steps: int):
-    """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling."""
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3):
+    """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
+
+    The three programs are built and warmed up first, then timed in turns (``rounds``
+    times each, medians kept), so that a machine whose load drifts shifts all three alike.
+    """
     rows = []
     for p in populations:
-        row = {"population": p}
+        timers, compile_s = {}, {}
         for env_name in ("MountainCarContinuous-v0", "Swimmer-v5"):
             config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
-            rate, compile_s = trainer_rate(config, p)
-            row[env_name.split("-")[0] + " agent-steps/s"] = rate
-            row[env_name.split("-")[0] + " compile s"] = compile_s
+            timers[env_name], compile_s[env_name] = chunk_timer(config, p)
         env, params = envs.make("Swimmer-v5")
-        ceiling = update_ceiling(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
-                                 steps=min(chunk_steps, 500))
-        row["Swimmer / MountainCar"] = row["Swimmer agent-steps/s"] / row["MountainCarContinuous agent-steps/s"]
-        row["Swimmer update ceiling"] = ceiling
-        row["Swimmer / ceiling"] = row["Swimmer agent-steps/s"] / ceiling
+        run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
+                                     steps=min(chunk_steps, 500))
+        keys = iter(jax.random.split(jax.random.key(1), 2 * rounds + 1))
+        jax.block_until_ready(run(next(keys)))
+
+        times = {name: [] for name in (*timers, "ceiling")}
+        for _ in range(rounds):
+            for name, timer in timers.items():
+                times[name].append(timer())
+            t = time.perf_counter()
+            jax.block_until_ready(run(next(keys)))
+            times["ceiling"].append(time.perf_counter() - t)
+        median = {name: sorted(ts)[len(ts) // 2] for name, ts in times.items()}
+        mc, sw = (p * chunk_steps / median[n] for n in timers)
+        ceiling = p * min(chunk_steps, 500) / median["ceiling"]
+        row = {"population": p, "MountainCar agent-steps/s": mc, "Swimmer agent-steps/s": sw, "Swimmer / MountainCar": sw / mc,
+               "Swimmer update ceiling": ceiling, "Swimmer / ceiling": sw / ceiling,
+               "compile s (MountainCar, Swimmer)": f"{compile_s['MountainCarContinuous-v0']:.1f}, {compile_s['Swimmer-v5']:.1f}"}
         rows.append(row)
         print(f"# population {p}: {row}", flush=True)
     return rows

@@ -25,6 +25,26 @@ from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E
 from ddpg_jax import buffer as replay  # noqa: E402
 
 
+def chunk_timer(config: Config, population: int):
+    """``(time_one_chunk, compile_s)``: a warmed-up trainer and a function timing one more chunk of it."""
+    trainer = make_train(config)
+    pop = make_population(config, seeds=population)
+    box = [trainer.init(member_keys(pop.seeds), pop.hparams)]
+    t = time.perf_counter()
+    box[0], m = trainer.chunk(box[0], pop.hparams)  # compiles, then runs one chunk
+    jax.block_until_ready(m)
+    first = time.perf_counter() - t
+
+    def time_one_chunk() -> float:
+        t = time.perf_counter()
+        box[0], m = trainer.chunk(box[0], pop.hparams)  # the chunk donates its state: carry the new one
+        jax.block_until_ready(m)
+        return time.perf_counter() - t
+
+    per_chunk = time_one_chunk()
+    return time_one_chunk, max(first - per_chunk, 0.0)
+
+
 def trainer_rate(config: Config, population: int, chunks: int = 2) -> tuple[float, float]:
     """(agent-steps/s, compile seconds) of ``trainer.chunk`` for a population."""
     trainer = make_train(config)
