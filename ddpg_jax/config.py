@@ -19,13 +19,17 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 from typing import Any, Callable, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 import envs
 
 NOISE_KINDS = ("ou", "gaussian", "epsilon", "coloured", "none")
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+INT32_MAX = 2**31 - 1  # the program counts steps and indexes the buffer in int32
 ACTIVATIONS = ("relu", "leaky_relu", "tanh")
 
 
@@ -200,8 +204,21 @@ def _field_errors(config: Config):
         if isinstance(value, bool) and expected is not bool or not isinstance(value, expected):
             yield f.name, f"must be of type {expected.__name__}, got {type(value).__name__}"
             continue
+        if expected is float:  # the program computes in float32: the value must be a finite float32
+            if not math.isfinite(value):
+                yield f.name, "must be a finite number"
+                continue
+            if abs(value) > FLOAT32_MAX:
+                yield f.name, f"overflows float32 (its largest finite value is {FLOAT32_MAX:.7g})"
+                continue
+        if expected is int and not -INT32_MAX <= value <= INT32_MAX:
+            yield f.name, f"must fit in int32 (at most {INT32_MAX})"
+            continue
         check = f.metadata.get("check")
         msg = check(value) if check else None
+        if not msg and check and expected is float:  # e.g. a learning rate of 1e-50 is 0 in float32
+            as_float32 = float(np.float32(value))
+            msg = check(as_float32) and f"{check(as_float32)} in float32 (where it is {as_float32:g})"
         if msg:
             yield f.name, msg
 

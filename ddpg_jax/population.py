@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 from typing import Mapping, Sequence
 
 import jax.numpy as jnp
 import numpy as np
 
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config, ConfigError, HParams, check_field_name
+
+MAX_SEED = 2**32 - 1  # seeds become uint32 PRNG keys
+MAX_MEMBERS = 2**31 - 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +76,11 @@ def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "g
             # Each value must make a valid config on its own: the same range checks apply.
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 raise ConfigError(f"sweep[{name!r}] value {v!r} must be a number")
-            config.replace(**{name: float(v)})
+            try:
+                value = float(v)
+            except OverflowError:  # an int too large for a float
+                raise ConfigError(f"sweep[{name!r}] value {v!r} overflows float32") from None
+            config.replace(**{name: value})
         lengths.add(len(values))
     if mode == "zip" and len(lengths) > 1:
         raise ConfigError(f"sweep mode 'zip' needs lists of equal length, got lengths {sorted(lengths)}")
@@ -91,6 +99,11 @@ def make_population(
     tied = dict(tied or {})
     if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
         raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
+    if not isinstance(base_seed, (int, np.integer)) or isinstance(base_seed, bool):
+        raise ConfigError(f"base_seed must be an integer, got {base_seed!r}")
+    if base_seed < 0 or base_seed + seeds - 1 > MAX_SEED:  # member_keys makes uint32 seeds: 2**32 would be seed 0 again
+        raise ConfigError(f"base_seed={base_seed} with seeds={seeds}: seeds are 32-bit, so base_seed and "
+                          f"base_seed + seeds - 1 must be in [0, {MAX_SEED}]")
     validate_sweep(config, sweep, mode)
     for follower, leader in tied.items():
         for name in (follower, leader):
@@ -100,6 +113,9 @@ def make_population(
         if follower in sweep:
             raise ConfigError(f"{follower!r} is tied to {leader!r}, so it cannot be swept itself")
     names = tuple(sweep)
+    size = seeds * (math.prod(len(v) for v in sweep.values()) if mode == "grid" else len(next(iter(sweep.values()), [0])))
+    if size > MAX_MEMBERS:  # checked before any array of that size is made
+        raise ConfigError(f"the population has {size:,} members; at most {MAX_MEMBERS:,} (member ids are int32)")
     if not names:
         combos = [{}]
     elif mode == "grid":

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
+import math
 import os
 import re
 import runpy
@@ -53,6 +54,11 @@ def load_config_file(path: str | Path) -> RunSpec:
         raise UsageError(f"{path}: {e}") from None
     except OSError as e:
         raise UsageError(f"cannot read config file {str(path)!r}: {e.strerror or e}") from None
+    except SystemExit as e:  # exit() in a config file would otherwise end the program silently
+        raise UsageError(f"{path} called exit({'' if e.code is None else repr(e.code)}) while it was read; "
+                         "a config file only defines config, sweep, seeds, ...") from None
+    except KeyboardInterrupt:
+        raise UsageError(f"interrupted while reading {path} (KeyboardInterrupt)") from None
     except Exception as e:
         raise UsageError(f"{path} raised {type(e).__name__}: {e}") from None
     _check_config_file_names(path, namespace)
@@ -73,12 +79,20 @@ def load_config_file(path: str | Path) -> RunSpec:
         tied=dict(_typed(path, namespace, "tied", Mapping, {})),
         seeds=_typed(path, namespace, "seeds", int, 1),
         base_seed=_typed(path, namespace, "base_seed", int, 0),
-        name=_typed(path, namespace, "name", str, path.stem),
+        name=_typed(path, namespace, "name", str, _name_from_stem(path.stem)),
         solve_threshold=_typed(path, namespace, "solve_threshold", (int, float), None),
     )
+    if spec.solve_threshold is not None and not math.isfinite(spec.solve_threshold):
+        raise UsageError(f"{path}: `solve_threshold` must be a finite number, got {spec.solve_threshold!r}")
     if not _NAME_PATTERN.match(spec.name):
         raise UsageError(f"{path}: name {spec.name!r} must be letters, digits, '.', '_' or '-' (it names the run directory)")
     return spec
+
+
+def _name_from_stem(stem: str) -> str:
+    """The default run name: the file's stem, with what cannot name a directory portably made '_'."""
+    name = re.sub(r"[^A-Za-z0-9._-]", "_", stem).lstrip("._-")
+    return name or "run"
 
 
 def _typed(path, namespace, key, types_, default):

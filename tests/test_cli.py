@@ -72,6 +72,16 @@ BAD_SETS = [
     (["--time-limit", "0"], "--time-limit must be > 0 seconds"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1, got 0"),
     (["--time-limit", "60", "--distributed"], "--time-limit cannot be used with --distributed"),
+    # Every float field must be a finite float32, in range once rounded to float32.
+    (["--set", "ou_mu=nan"], "ou_mu=nan: must be a finite number"),
+    (["--set", "ou_mu=inf"], "ou_mu=inf: must be a finite number"),
+    (["--set", "gamma=inf"], "gamma=inf: must be a finite number"),
+    (["--set", "ou_min_sigma=inf"], "ou_min_sigma=inf: must be a finite number"),
+    (["--set", "reward_scale=inf"], "reward_scale=inf: must be a finite number"),
+    (["--set", "reward_scale=1e39"], "reward_scale=1e+39: overflows float32"),
+    (["--set", "tau=-nan"], "tau=nan: must be a finite number"),
+    (["--set", "actor_lr=1e-50"], "actor_lr=1e-50: must be > 0 in float32 (where it is 0)"),
+    (["--set", "total_steps=3e9"], "total_steps=3000000000: must fit in int32"),
 ]
 
 
@@ -96,6 +106,18 @@ BAD_FILES = [
     ("from ddpg_jax import Config\nconfig = Config()\nseeds = 2.5\n", "`seeds` must be int"),
     ("from ddpg_jax import Config\nconfig = Config()\nsweeps = {'tau': [0.1]}\n", "did you mean 'sweep'"),
     ("from ddpg_jax import Config\nconfig = Config()\nname = 'a/b'\n", "names the run directory"),
+    ("import sys\nsys.exit(0)\n", "called exit(0) while it was read"),
+    ("raise SystemExit('done here')\n", "called exit('done here') while it was read"),
+    ("raise KeyboardInterrupt\n", "interrupted while reading"),
+    ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32\n", "base_seed=4294967296 with seeds=1: seeds are 32-bit"),
+    ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32 - 1\nseeds = 2\n", "base_seed + seeds - 1 must be in [0, 4294967295]"),
+    ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = -1\n", "base_seed=-1 with seeds=1"),
+    ("from ddpg_jax import Config\nconfig = Config()\nseeds = 2**31\n", "at most 2,147,483,647 (member ids are int32)"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsolve_threshold = float('nan')\n", "`solve_threshold` must be a finite number"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'ou_max_sigma': [0.3, float('inf')]}\n", "ou_max_sigma=inf: must be a finite number"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'reward_scale': [1, 10**400]}\n", "overflows float32"),
+    ("from ddpg_jax import Config\nconfig = Config(ou_mu=float('nan'))\n", "ou_mu=nan: must be a finite number"),
+    ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'critic_lr': [1e-3, float('inf')]}\n", "critic_lr=inf: must be a finite number"),
 ]
 
 
@@ -135,6 +157,12 @@ def test_bad_resume(tmp_path, capsys):
     (tmp_path / "config.json").write_text("{not json")
     fails(["--resume", tmp_path], capsys, "is not a readable run config")
     fails(["--resume", tmp_path, "--set", "tau=0.1"], capsys, "drop --set")
+
+
+def test_a_config_file_named_with_spaces_or_unicode_names_its_run_portably(tmp_path):
+    assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "my sweep \u00e9.py")).name == "my_sweep__"
+    assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "\u00e9t\u00e9.py")).name == "t_"
+    assert run.load_config_file(write_config(tmp_path, TINY, "any name.py")).name == "tiny"  # an explicit name is kept
 
 
 def test_set_values_are_typed_by_the_field():

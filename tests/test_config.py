@@ -65,3 +65,29 @@ def test_zip_and_tied_populations():
 def test_bad_sweeps_are_refused(sweep, kwargs, message):
     with pytest.raises(ConfigError, match=message):
         make_population(Config(), sweep, **kwargs)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"ou_mu": float("nan")}, "ou_mu=nan: must be a finite number"),
+    ({"critic_lr": float("inf")}, "critic_lr=inf: must be a finite number"),
+    ({"reward_scale": 1e39}, "reward_scale=1e+39: overflows float32"),
+    ({"ou_mu": -1e39}, "overflows float32"),
+    ({"critic_lr": 1e-46}, "must be > 0 in float32"),
+    ({"buffer_size": 2**31}, "must fit in int32"),
+])
+def test_float_fields_must_be_finite_float32(changes, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace("+", r"\+")):
+        Config(**changes)
+    assert Config(reward_scale=3e38, ou_mu=-3e38).reward_scale == 3e38  # large but finite in float32
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"base_seed": 2**32}, "seeds are 32-bit"),
+    ({"base_seed": 2**32 - 2, "seeds": 3}, "base_seed \\+ seeds - 1"),
+    ({"base_seed": -1}, "base_seed=-1"),
+    ({"seeds": 2**31}, "member ids are int32"),
+])
+def test_seeds_must_be_32_bit_and_populations_int32(kwargs, message):
+    with pytest.raises(ConfigError, match=message):
+        make_population(Config(), **kwargs)
+    assert make_population(Config(), seeds=2, base_seed=2**32 - 2).seeds.tolist() == [2**32 - 2, 2**32 - 1]
