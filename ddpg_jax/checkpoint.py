@@ -22,6 +22,7 @@ JAX PRNG keys in this project are raw ``uint32`` arrays, so they are plain array
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -52,6 +53,7 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Any], None], mode: st
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=_TMP_SUFFIX)
     try:
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the mode every other file of the run gets
         with os.fdopen(fd, mode) as f:
             write(f)
             f.flush()
@@ -65,8 +67,28 @@ def write_atomic(path: str | os.PathLike, write: Callable[[Any], None], mode: st
 
 
 def write_json_atomic(path: str | os.PathLike, obj: Any) -> Path:
-    text = json.dumps(obj, indent=2, sort_keys=False, default=str) + "\n"
+    """Standard JSON: a NaN or infinite float (e.g. a timing that was never measured) is written as null."""
+    text = json.dumps(_finite_json(obj), indent=2, sort_keys=False, default=str, allow_nan=False) + "\n"
     return write_atomic(path, lambda f: f.write(text), mode="w")
+
+
+def _finite_json(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    return obj
+
+
+def _read_umask() -> int:
+    mask = os.umask(0)  # reading the umask means setting it: done once, at import, before any thread writes
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
 
 
 def _fsync_directory(directory: Path) -> None:

@@ -43,6 +43,19 @@ def test_write_atomic_keeps_the_old_file_when_a_write_fails(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["f.txt"]  # no temporary left
 
 
+def test_json_is_standard_and_atomic_files_get_the_mode_of_any_other_file(tmp_path):
+    import json
+    import os
+
+    ckpt.write_json_atomic(tmp_path / "t.json", {"first_chunk": float("nan"), "x": [float("inf"), 1.5], "n": 3})
+    text = (tmp_path / "t.json").read_text()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON token {c}")) == {"first_chunk": None, "x": [None, 1.5], "n": 3}
+    (tmp_path / "plain.txt").write_text("written the ordinary way")
+    ckpt.save_checkpoint(tmp_path, {"a": np.zeros(2)}, {})
+    modes = {p.name: oct(os.stat(p).st_mode & 0o777) for p in tmp_path.iterdir()}
+    assert len(set(modes.values())) == 1, modes  # not 0600 for the atomic ones
+
+
 def test_checkpoint_round_trip_ignores_partial_temporaries(tmp_path):
     arrays = {"state/00000": np.arange(5, dtype=np.uint32), "records/x": np.array([True, False])}
     ckpt.save_checkpoint(tmp_path, arrays, {"slice": 1})
