@@ -21,7 +21,6 @@ import math
 import os
 import re
 import runpy
-import shutil
 import sys
 import time
 import types
@@ -29,7 +28,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TextIO
 
-from ddpg_jax import checkpoint, driver, loggers, outputs, sharding
+from ddpg_jax import checkpoint, driver, loggers, outputs, rundir, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
@@ -172,32 +171,26 @@ def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None
 
 
 # --------------------------------------------------------------------------- run directories
-def default_run_dir(name: str) -> Path:
-    return Path("runs") / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
 def check_out_dir(run_dir: Path, force: bool) -> None:
-    """An existing directory may only be replaced with --force, and only if it is a run or empty.
+    """An existing directory may only be replaced with --force, and only if it is a run (see :mod:`ddpg_jax.rundir`)."""
+    try:
+        rundir.check_out_dir(run_dir, force)
+    except rundir.RunDirError as e:
+        raise UsageError(str(e)) from None
 
-    A new one must be creatable: its nearest existing ancestor is a directory we may write in.
-    """
-    if not run_dir.exists():
-        ancestor = run_dir.absolute().parent
-        while not ancestor.exists():
-            ancestor = ancestor.parent
-        if not ancestor.is_dir():
-            raise UsageError(f"cannot create run directory {str(run_dir)!r}: {str(ancestor)!r} is not a directory")
-        if not os.access(ancestor, os.W_OK | os.X_OK):
-            raise UsageError(f"cannot create run directory {str(run_dir)!r}: no permission to write in {str(ancestor)!r}")
-        return
-    if not run_dir.is_dir():
-        raise UsageError(f"{str(run_dir)!r} exists and is not a directory")
-    is_run = (run_dir / outputs.CONFIG_FILE).is_file()
-    empty = not any(run_dir.iterdir())
-    if not force and not empty:
-        raise UsageError(f"run directory {str(run_dir)!r} already exists; pass --force to replace it, or --resume to continue it")
-    if force and not (is_run or empty):
-        raise UsageError(f"{str(run_dir)!r} is not a run directory; refusing to delete it, even with --force")
+
+def claim_run_dir(plan: "_Plan", force: bool) -> rundir.RunLock | None:
+    """Create (a new run) or take (a resume) the run directory and lock it: the first write of a run."""
+    if not sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
+        plan.run_dir = plan.run_dir or rundir.default_run_dir(plan.spec.name)
+        return None
+    try:
+        if plan.resuming:
+            return rundir.lock(plan.run_dir)
+        plan.run_dir, held = rundir.claim(plan.run_dir, force, plan.spec.name)
+        return held
+    except rundir.RunDirError as e:
+        raise UsageError(str(e)) from None
 
 
 def _population(spec: RunSpec) -> Population:
@@ -325,6 +318,12 @@ ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 exit status: 0 done, 2 bad input (nothing written), 130 interrupted or past --time-limit (resume with --resume)."""
 
 
+def _out_dir(text: str) -> Path:
+    if not text.strip():  # Path("") is Path("."): the current directory
+        raise argparse.ArgumentTypeError(f"{text!r} is empty; give a directory for the run, e.g. runs/NAME")
+    return Path(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="python -m ddpg_jax.run",
@@ -336,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a config field, typed by the field: --set batch_size=64 --set hidden_sizes=64,64 (repeatable)")
     parser.add_argument("--seeds", type=int, metavar="N", help="seeds per combination (overrides the file's `seeds`)")
-    parser.add_argument("--out", type=Path, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>)")
+    parser.add_argument("--out", type=_out_dir, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>-<suffix>)")
     parser.add_argument("--force", action="store_true", help="replace an existing run directory")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
@@ -362,7 +361,7 @@ class _Plan:
     spec: RunSpec
     population: Population
     trainer: Any
-    run_dir: Path
+    run_dir: Path | None  # None until claimed, for a default directory
     resuming: bool
     record: dict
 
@@ -402,8 +401,9 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
     spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
     population = _population(spec)
-    run_dir = args.out if args.out is not None else default_run_dir(spec.name)
-    check_out_dir(run_dir, args.force)
+    run_dir = args.out  # None: a new default directory, named when it is claimed
+    if run_dir is not None:
+        check_out_dir(run_dir, args.force)
     trainer = _trainer(spec.config)
     record = {
         **spec.to_json(),
@@ -427,10 +427,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         plan.record.setdefault("resumed", []).append(
             {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv], "environment": here}
         )
-    elif run_dir.exists() and sharding.is_writer():
-        shutil.rmtree(run_dir)  # check_out_dir allowed it: --force on a run directory, or an empty one
     if sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
-        run_dir.mkdir(parents=True, exist_ok=True)
         checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
 
     config, population = plan.spec.config, plan.population
@@ -511,14 +508,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise UsageError("--time-limit cannot be used with --distributed")
             sharding.initialize_distributed()
         plan = prepare(args, argv)
+        held = claim_run_dir(plan, args.force)  # the first write: everything before it only reads
     except SystemExit as e:  # --help
         return int(e.code or 0)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    _enable_compile_cache(args)
-    warnings.showwarning = _one_line_for_ours
-    return execute(plan, args, argv)
+    try:
+        _enable_compile_cache(args)
+        warnings.showwarning = _one_line_for_ours
+        return execute(plan, args, argv)
+    finally:
+        if held is not None:
+            held.release()
 
 
 def _one_line_for_ours(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -14,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, run
+from ddpg_jax import checkpoint, run, rundir
 from ddpg_jax.config import FIELDS
 
 # See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
@@ -149,6 +150,120 @@ def test_out_must_be_a_directory_we_can_create(tmp_path, capsys):
     fails([config, "--out", config], capsys, "exists and is not a directory")
     fails([config, "--out", config / "run" / "deeper"], capsys, "cannot create run directory")
     assert config.read_text() == TINY
+
+
+def snapshot(directory: Path) -> dict:
+    """Every path under ``directory`` with its bytes (None: a directory): to show that nothing changed."""
+    def content(p):
+        return f"-> {os.readlink(p)}" if p.is_symlink() else None if p.is_dir() else p.read_bytes()
+
+    return {str(p.relative_to(directory)): content(p) for p in sorted(directory.rglob("*"))}
+
+
+def fake_run_dir(directory: Path, checkpointed: bool = False) -> Path:
+    """A run directory as the CLI leaves one, without training: config.json (and a checkpoint's meta)."""
+    directory.mkdir(parents=True)
+    spec = run.apply_overrides(run.load_config_file(write_config(directory.parent)), {}, None)
+    checkpoint.write_json_atomic(directory / "config.json", spec.to_json())
+    (directory / "summary.csv").write_text("a finished run's summary")
+    if checkpointed:
+        (directory / "summary.csv").unlink()
+        checkpoint.save_checkpoint(directory, {}, {"slice": 0, "chunks_done": 1})
+    return directory
+
+
+def test_out_never_names_the_current_directory_its_parents_a_link_or_an_unwritable_place(tmp_path, capsys, monkeypatch):
+    config = write_config(tmp_path)
+    here = fake_run_dir(tmp_path / "a" / "here")  # we stand inside a run directory, as in `cd runs/x`
+    elsewhere = fake_run_dir(tmp_path / "elsewhere")
+    (tmp_path / "link").symlink_to(elsewhere)
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    before = snapshot(tmp_path)
+    monkeypatch.chdir(here)
+    for out in (".", here, "./", ".."):
+        for force in ([], ["--force"]):
+            fails([config, "--out", out, *force], capsys, "is the current directory or one of its parents")
+    fails([config, "--out", tmp_path / "a", "--force"], capsys, "is the current directory or one of its parents")
+    fails([config, "--out", ""], capsys, "argument --out: '' is empty")
+    for link in ("link", "dangling"):
+        fails([config, "--out", tmp_path / link, "--force"], capsys, "is a symbolic link")
+    if Path("/proc/self").is_dir():  # a place where nothing can be created, even by root
+        fails([config, "--out", "/proc/ddpg_jax_run"], capsys, "cannot create run directory '/proc/ddpg_jax_run'")
+    assert snapshot(tmp_path) == before and not Path("/proc/ddpg_jax_run").exists()
+
+
+def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
+    config = write_config(tmp_path)
+    run_dir = fake_run_dir(tmp_path / "run")
+    (run_dir / "my_notes.txt").write_text("not written by a run")
+    (tmp_path / "project").mkdir()
+    (tmp_path / "project" / "config.json").symlink_to(run_dir / "config.json")
+    before = snapshot(tmp_path)
+    fails([config, "--out", run_dir, "--force"], capsys, "(it holds 'my_notes.txt', which no run writes)")
+    fails([config, "--out", tmp_path / "project", "--force"], capsys, "(it holds 'config.json', which no run writes)")
+    assert snapshot(tmp_path) == before
+
+
+def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
+    """Another process holds the lock of a run directory: --force on it and --resume of it are refused."""
+    config = write_config(tmp_path)
+    running = fake_run_dir(tmp_path / "running", checkpointed=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from ddpg_jax import rundir; lock = rundir.lock(sys.argv[1]); "
+                               "print('locked', flush=True); time.sleep(120)", str(running)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        before = snapshot(tmp_path)
+        fails([config, "--out", running, "--force"], capsys, f"is in use by process {holder.pid} on ")
+        fails(["--resume", running], capsys, f"is in use by process {holder.pid} on ")
+        assert snapshot(tmp_path) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    with rundir.lock(running):  # the lock went with the killed process; this one is free again
+        fails(["--resume", running], capsys, f"is in use by process {os.getpid()} on ")
+
+
+def test_claims_are_exclusive_and_default_names_unique(tmp_path):
+    claimed = [rundir.claim(None, name="same", root=tmp_path / "runs") for _ in range(20)]
+    assert len({d for d, _ in claimed}) == 20 and all(d.name.startswith("same-") for d, _ in claimed)
+    for _, held in claimed:
+        held.release()
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "config.json").write_text("{}")
+    with pytest.raises(rundir.RunDirError, match="already exists"):
+        rundir.claim(taken)
+    assert rundir.claim(taken, force=True)[0] == taken and [p.name for p in taken.iterdir()] == [".lock"]
+
+
+SMALL = """\
+from ddpg_jax import Config
+config = Config(total_steps=400, eval_every=200, hidden_sizes=(8,), batch_size=16, buffer_size=400, learning_starts=32,
+                max_episode_steps=100, eval_episodes=1)
+name = "small"
+"""
+
+
+@pytest.mark.slow
+def test_runs_launched_together_without_out_get_one_directory_each(tmp_path):
+    config = write_config(tmp_path, SMALL)
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    taus = ["0.01", "0.02", "0.03"]
+    procs = [subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(config), "--set", f"tau={tau}", "--quiet"],
+                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for tau in taus]
+    outputs = [p.communicate(timeout=600) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], outputs
+    printed = [tmp_path / out.strip().splitlines()[-1].removeprefix("results in ") for out, _ in outputs]
+    assert sorted(printed) == sorted((tmp_path / "runs").iterdir()) and len(set(printed)) == 3  # one directory each
+    losses = []
+    for tau, run_dir in zip(taus, printed):
+        record = json.loads((run_dir / "config.json").read_text())
+        assert record["config"]["tau"] == float(tau) and f"tau={tau}" in record["command"]
+        assert {"summary.csv", "eval.csv", "losses.csv", "params"} <= {p.name for p in run_dir.iterdir()}
+        losses.append((run_dir / "losses.csv").read_text())
+    assert len(set(losses)) == 3  # each its own results
 
 
 def test_bad_resume(tmp_path, capsys):
