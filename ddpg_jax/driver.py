@@ -48,13 +48,15 @@ class ResumeWarning(UserWarning):
 EPISODE_COLUMNS = {"member": np.int32, "env": np.int32, "step": np.int64, "return": np.float32, "length": np.int32, "terminated": np.bool_}
 EVAL_COLUMNS = {"member": np.int32, "step": np.int64, "eval_episode": np.int32, "return": np.float32, "length": np.int32, "terminated": np.bool_}
 LOSS_KEYS = {"member": np.int32, "step": np.int64}  # then one float32 column per field of the algorithm's metrics
+# One row per diverged member: the step of its first non-finite loss (or parameters).
+DIVERGENCE_COLUMNS = {"member": np.int32, "step": np.int64}
 BEST_POLICY = "best_actor"  # the saved copy of each member's policy network at its best in-JAX evaluation
 
 
 def tables(metrics: type) -> dict[str, dict]:
     """Every table's columns and dtypes, the losses' from the algorithm's ``metrics`` NamedTuple type."""
     losses = {**LOSS_KEYS, **{name: np.float32 for name in metrics._fields}}
-    return {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": losses}
+    return {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": losses, "divergence": DIVERGENCE_COLUMNS}
 
 
 # --------------------------------------------------------------------------- results
@@ -65,7 +67,8 @@ class RunResult:
     ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
     columns (see :func:`tables`); ``params`` maps the algorithm's ``networks`` to param
     trees with a leading member axis, in population order, plus ``best_actor`` (each
-    member's policy at its best in-JAX evaluation). ``timings`` are wall-clock seconds of
+    member's policy at its best in-JAX evaluation). ``divergence`` has one row per member
+    whose losses or parameters became non-finite, with the step it happened at. ``timings`` are wall-clock seconds of
     this call: ``chunks`` (device work, the first chunk's compile included),
     ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
     and ``agent_steps_trained`` by this call (less than the run's after a resume).
@@ -76,6 +79,7 @@ class RunResult:
     losses: dict
     params: dict
     timings: dict
+    divergence: dict = dataclasses.field(default_factory=dict)  # see DIVERGENCE_COLUMNS; empty: none diverged
 
 
 class Records:
@@ -103,12 +107,15 @@ class Records:
         """The records a checkpoint holds, and the metric columns it lacks (``table.column``).
 
         A checkpoint written before a metric existed has no column for it: its rows get NaN
-        there, so that the run resumes. Any other missing column is a checkpoint this
-        version cannot continue.
+        there, so that the run resumes. One written before the divergence table existed has
+        none of it: no divergence was recorded. Any other missing column is a checkpoint
+        this version cannot continue.
         """
         records, missing = cls(schema), []
         for t, columns in schema.items():
             rows = arrays.get(f"records/{t}/member")
+            if rows is None and t == "divergence":
+                continue
             block = {}
             for c, dtype in columns.items():
                 key = f"records/{t}/{c}"
@@ -178,20 +185,27 @@ def chunk_records(metrics: ChunkMetrics, members: np.ndarray, n_real: int, chunk
     }
     losses = {"member": members[:n_real], "step": np.full(n_real, eval_step)}
     losses.update({name: np.asarray(v)[:n_real] for name, v in metrics.losses._asdict().items()})
-    return {"episodes": episodes, "evaluations": evaluations, "losses": losses}
+    nonfinite = np.asarray(metrics.nonfinite)[:n_real]
+    bad = np.flatnonzero(nonfinite >= 0)
+    divergence = {"member": members[bad], "step": (nonfinite[bad].astype(np.int64) + 1) * config.num_envs}
+    return {"episodes": episodes, "evaluations": evaluations, "losses": losses, "divergence": divergence}
 
 
-def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, float]:
-    """Population means of one chunk's rows, for progress: eval return, training return, every metric."""
+def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]], diverged=()) -> dict[str, float]:
+    """Population means of one chunk's rows, for progress: eval return, training return, every metric.
 
-    def mean(x):
+    Members in ``diverged`` are left out, as the summary leaves them out."""
+    diverged = np.asarray(list(diverged), np.int64)
+
+    def mean(table, column):
+        x = np.asarray(rows[table][column], np.float64)[~np.isin(rows[table]["member"], diverged)]
         return float(np.nanmean(x)) if np.size(x) and not np.all(np.isnan(x)) else math.nan
 
     return {
-        "eval/episode_return": mean(rows["evaluations"]["return"]),
-        "train/episode_return": mean(rows["episodes"]["return"]),
+        "eval/episode_return": mean("evaluations", "return"),
+        "train/episode_return": mean("episodes", "return"),
         "train/episodes": int(np.size(rows["episodes"]["return"])),
-        **{f"losses/{k}": mean(v) for k, v in rows["losses"].items() if k not in LOSS_KEYS},
+        **{f"losses/{k}": mean("losses", k) for k in rows["losses"] if k not in LOSS_KEYS},
     }
 
 
@@ -333,8 +347,10 @@ def run_population(
         members, monotonic across slices) and ``metrics`` holds ``env_steps`` (per
         member, in the current slice), ``env_steps_total``, ``agent_steps``,
         ``agent_steps_total``, ``agent_steps_start`` (done before this call: a resume),
-        ``slice``, ``num_slices``, ``members``, the slice's
-        ``eval/episode_return``, ``train/episode_return``, ``train/episodes``,
+        ``slice``, ``num_slices``, ``members``, ``diverged`` (members of the whole run
+        whose losses or parameters became non-finite so far) and ``members_total``, the
+        slice's ``eval/episode_return``, ``train/episode_return`` (both without diverged
+        members), ``train/episodes``,
         ``losses/*`` and ``time/chunk_seconds``, ``time/env_steps_per_second``,
         ``time/agent_steps_per_second``; and ``records``, the chunk's rows of every table
         (what :mod:`ddpg_jax.loggers` writes). Raising ``KeyboardInterrupt`` from it stops
@@ -374,6 +390,7 @@ def run_population(
         position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices, schema)
     position = position or _Position(Records(schema))
 
+    diverged = set(position.records.table("divergence")["member"].tolist())  # members already reported
     timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
     started = time.perf_counter()
     steps = {"agent_steps_start": _agent_steps_done(slices, position, config), "agent_steps_total": population.size * config.total_steps}
@@ -388,6 +405,9 @@ def run_population(
             t0 = time.perf_counter()
             state, metrics = trainer.chunk(state, sub.hparams)  # donates the previous state
             rows = chunk_records(metrics, members, n_real, chunk_index, config)  # waits for the device
+            new = ~np.isin(rows["divergence"]["member"], list(diverged))  # a diverged member stays so: its first step is kept
+            rows["divergence"] = {c: v[new] for c, v in rows["divergence"].items()}
+            diverged.update(rows["divergence"]["member"].tolist())
             seconds = time.perf_counter() - t0
             timings["chunks"] += seconds
             timings["first_chunk"] = seconds if math.isnan(timings["first_chunk"]) else timings["first_chunk"]
@@ -415,7 +435,8 @@ def run_population(
                     "env_steps": done * config.eval_every, "env_steps_total": config.total_steps,
                     "agent_steps": agent_steps, **steps,
                     "slice": slice_index, "num_slices": len(slices), "members": n_real,
-                    **chunk_summary(rows), "records": rows,
+                    "diverged": len(diverged), "members_total": population.size,
+                    **chunk_summary(rows, diverged), "records": rows,
                     "time/chunk_seconds": seconds,
                     "time/env_steps_per_second": config.eval_every / seconds,
                     "time/agent_steps_per_second": n_real * config.eval_every / seconds,
@@ -433,4 +454,5 @@ def run_population(
         losses=records.table("losses"),
         params=_concat_params(position.done_params),
         timings=timings,
+        divergence=records.table("divergence"),
     )

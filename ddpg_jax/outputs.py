@@ -6,6 +6,7 @@ Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
     episodes.csv        one row per finished training episode
     eval.csv            one row per deterministic evaluation episode
     losses.csv          one row per member and chunk: the chunk's mean of each of the algorithm's metrics
+    divergence.csv      one row per diverged member (non-finite losses or parameters) and the step it happened
     summary.csv/.md     one row per combination (the .md is what the terminal shows)
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps
@@ -21,9 +22,12 @@ and a ``groupby`` answer most questions. ``*.parquet`` copies are written too wh
 Statistics are over seeds: a member's *final eval* is the mean over its evaluation
 episodes at the last evaluation; a combination's final eval is the mean over its
 seeds with a 95% percentile-bootstrap CI (numpy, seeded, 10,000 resamples; one seed
-gives the point). A member is *solved* once the mean of one evaluation reaches the
-environment's solve threshold (its entry in :data:`envs.REGISTRY`); ``steps_to_solve`` is the
-first such evaluation's step, and the summary gives its median over solved seeds.
+gives the point). A member is *solved at the end* if the mean of its last evaluation
+reaches the environment's solve threshold (its entry in :data:`envs.REGISTRY`), and *ever
+solved* if one evaluation did; ``steps_to_solve`` is the first such evaluation's step, and
+the summary gives its median over the seeds that ever solved. A member *diverged* once a
+loss or a parameter became non-finite: its evaluations from then on are left out, and
+the summary says over how many seeds each mean is.
 """
 
 from __future__ import annotations
@@ -105,6 +109,19 @@ def loss_table(losses: Mapping[str, np.ndarray], population: Population) -> pd.D
     return _with_members(losses, population, ["member", "step"])
 
 
+def divergence_table(divergence: Mapping[str, np.ndarray] | None, population: Population) -> pd.DataFrame:
+    """One row per diverged member: its first step with a non-finite loss or parameters (none: no rows)."""
+    columns = divergence if divergence else {"member": np.zeros(0, np.int32), "step": np.zeros(0, np.int64)}
+    return _with_members(columns, population, ["member"])
+
+
+def first_divergence(divergence) -> pd.Series:
+    """Member -> the step it diverged at, from a divergence table or its columns (empty: none did)."""
+    if divergence is None or len(divergence["member"]) == 0:
+        return pd.Series(dtype=np.float64)
+    return pd.DataFrame({"member": divergence["member"], "step": divergence["step"]}).groupby("member")["step"].min().astype(np.float64)
+
+
 def write_table(df: pd.DataFrame, path_without_suffix: str | Path) -> list[Path]:
     """``.csv``, and ``.parquet`` when pyarrow is there."""
     base = Path(path_without_suffix)
@@ -148,9 +165,17 @@ def bootstrap_mean_ci(values, n_resamples: int = BOOTSTRAP_RESAMPLES, level: flo
     return mean, low, high
 
 
-def member_eval_curves(eval_df: pd.DataFrame) -> pd.DataFrame:
-    """Mean eval return per member (rows) and evaluation step (columns)."""
-    return eval_df.groupby(["member", "step"])["return"].mean().unstack("step").sort_index()
+def member_eval_curves(eval_df: pd.DataFrame, divergence=None) -> pd.DataFrame:
+    """Mean eval return per member (rows) and evaluation step (columns).
+
+    With a ``divergence`` table, a diverged member's evaluations from its divergence
+    step on are NaN: whatever they measured is not a trained policy's return."""
+    curves = eval_df.groupby(["member", "step"])["return"].mean().unstack("step").sort_index()
+    diverged_at = first_divergence(divergence).reindex(curves.index).to_numpy()
+    if np.isfinite(diverged_at).any():
+        with np.errstate(invalid="ignore"):
+            curves = curves.mask(curves.columns.to_numpy(np.float64)[None, :] >= diverged_at[:, None])
+    return curves
 
 
 def steps_to_solve(curves: pd.DataFrame, threshold: float | None) -> pd.Series:
@@ -169,47 +194,79 @@ def metric_names(loss_df: pd.DataFrame, population: Population) -> list[str]:
     return [c for c in loss_df.columns if c not in keys]
 
 
-def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Population, threshold: float | None) -> pd.DataFrame:
-    """One row per combination: final eval mean and 95% CI over seeds, solve statistics, every metric's final mean."""
-    curves = member_eval_curves(eval_df)
+def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Population, threshold: float | None,
+              divergence=None) -> pd.DataFrame:
+    """One row per combination: final eval mean and 95% CI over seeds, divergence, solve statistics, every metric's final mean.
+
+    ``seeds`` counts the combination's seeds and ``seeds_in_mean`` those the mean and CI
+    are over: seeds that diverged (see ``divergence``, a table of member and step) or
+    have no finite last evaluation are left out, and counted in ``diverged`` (with the
+    earliest step, ``diverged_from_step``). ``solved_at_end_fraction`` is the fraction
+    of all seeds whose last evaluation reaches ``threshold``, ``ever_solved_fraction``
+    of those that reached it at some evaluation before any divergence. Each of the
+    algorithm's metrics (:func:`metric_names`) gives a ``final_<metric>`` column: its mean
+    over the seeds that did not diverge, at the last chunk.
+    """
+    curves = member_eval_curves(eval_df, divergence)
     final = curves.iloc[:, -1]
     solve_steps = steps_to_solve(curves, threshold)
+    diverged_at = first_divergence(divergence)
     last_losses = loss_df[loss_df["step"] == loss_df["step"].max()].set_index("member")
     members = member_frame(population).set_index("member")
     rows = []
     for c, combo in enumerate(population.combinations):
         ids = members.index[members["combination"] == c]
-        mean, low, high = bootstrap_mean_ci(final.loc[ids].to_numpy())
+        finals = final.reindex(ids).to_numpy(np.float64)
+        used = np.isfinite(finals)
+        mean, low, high = bootstrap_mean_ci(finals[used]) if used.any() else (np.nan, np.nan, np.nan)
+        diverged = diverged_at.reindex(ids).dropna()
         solved = solve_steps.loc[ids]
-        row = {"combination": c, **combo, "seeds": len(ids), "final_eval_return": mean, "ci95_low": low, "ci95_high": high}
+        row = {"combination": c, **combo, "seeds": len(ids), "seeds_in_mean": int(used.sum()), "diverged": len(diverged),
+               "diverged_from_step": float(diverged.min()) if len(diverged) else np.nan,
+               "final_eval_return": mean, "ci95_low": low, "ci95_high": high}
         row["solve_threshold"] = np.nan if threshold is None else threshold
-        row["solved_fraction"] = np.nan if threshold is None else float(solved.notna().mean())
+        with np.errstate(invalid="ignore"):
+            row["solved_at_end_fraction"] = np.nan if threshold is None else float(np.mean(finals >= threshold))
+        row["ever_solved_fraction"] = np.nan if threshold is None else float(solved.notna().mean())
         row["median_steps_to_solve"] = float(solved.median()) if solved.notna().any() else np.nan
         for name in metric_names(loss_df, population):
-            values = last_losses.reindex(ids)[name].to_numpy(np.float64)
-            row[f"final_{name}"] = float(np.nanmean(values)) if np.isfinite(values).any() else np.nan
+            values = last_losses.reindex(ids.difference(diverged.index))[name].to_numpy(np.float64)
+            row[f"final_{name}"] = float(np.mean(values[np.isfinite(values)])) if np.isfinite(values).any() else np.nan
         rows.append(row)
     return pd.DataFrame(rows)
 
 
 def summary_markdown(summary: pd.DataFrame, swept: Sequence[str], title: str, threshold: float | None) -> str:
-    """The summary as a Markdown table, with a line that says what the numbers are."""
-    headers = ["#", *swept, "seeds", "final eval return", "95% CI"]
+    """The summary as a Markdown table, with lines that say what the numbers are."""
+    any_diverged = bool(summary["diverged"].sum())
+    any_left_out = bool((summary["seeds_in_mean"] < summary["seeds"]).any())
+    headers = ["#", *swept, "seeds", *(["diverged"] if any_diverged else []), "final eval return", "95% CI"]
     if threshold is not None:
-        headers += ["solved", "median steps to solve"]
+        headers += ["solved at end", "ever solved", "median steps to solve"]
     metrics = [c.removeprefix("final_") for c in summary.columns if c.startswith("final_") and c != "final_eval_return"]
     headers += [name.replace("_", " ") for name in metrics]
     lines = [f"## {title}", "", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for _, r in summary.iterrows():
-        cells = [str(int(r["combination"])), *(f"{r[name]:g}" for name in swept), str(int(r["seeds"]))]
+        seeds, used = int(r["seeds"]), int(r["seeds_in_mean"])
+        cells = [str(int(r["combination"])), *(f"{r[name]:g}" for name in swept), str(seeds) if used == seeds else f"{used} of {seeds}"]
+        if any_diverged:
+            cells.append(f"{int(r['diverged'])} from step {r['diverged_from_step']:,.0f}" if r["diverged"] else "0")
         cells += [_num(r["final_eval_return"]), f"[{_num(r['ci95_low'])}, {_num(r['ci95_high'])}]"]
         if threshold is not None:
-            cells += [f"{r['solved_fraction']:.0%}", _num(r["median_steps_to_solve"], ",.0f")]
+            cells += [f"{r['solved_at_end_fraction']:.0%}", f"{r['ever_solved_fraction']:.0%}", _num(r["median_steps_to_solve"], ",.0f")]
         cells += [_num(r[f"final_{name}"], ".3g") for name in metrics]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Final eval: mean over seeds of each seed's mean return at the last evaluation; 95% percentile-bootstrap CI over seeds."]
+    if any_left_out:
+        lines.append("Seeds: those the mean and CI are over; '1 of 4' leaves out 3 seeds that diverged or have no finite last evaluation.")
+    if any_diverged:
+        lines.append("Diverged: seeds whose losses or parameters became non-finite (NaN or inf), from the first step where one did; "
+                     "their evaluations from that step on are left out.")
+    else:
+        lines.append("No seed diverged: every loss and parameter stayed finite.")
     if threshold is not None:
-        lines.append(f"Solved: a seed's mean eval return reached {threshold:g} at some evaluation; median over solved seeds.")
+        lines.append(f"Solved at end: a seed's mean eval return at the last evaluation reached {threshold:g}; ever solved: it reached "
+                     f"{threshold:g} at some evaluation; median steps to solve: the first such evaluation's step, over those seeds.")
     else:
         lines.append("No solve threshold is known for this environment.")
     return "\n".join(lines) + "\n"
@@ -283,14 +340,16 @@ def plot_learning_curves(
     total_steps: int,
     threshold: float | None = None,
     window: float = 0.05,
+    divergence=None,
 ) -> Path:
     """Eval return and smoothed training-episode return vs environment steps, per combination.
 
     Lines are means over seeds and bands their 95% bootstrap CI. Training returns are
     smoothed per member (:func:`smoothed_training_returns`) before the seeds are
-    combined, so that the smoothing never mixes members.
+    combined, so that the smoothing never mixes members. A diverged member's
+    evaluations stop at its divergence (see :func:`member_eval_curves`).
     """
-    curves = member_eval_curves(eval_df)
+    curves = member_eval_curves(eval_df, divergence)
     members = member_frame(population).set_index("member")
     fig, (ax_eval, ax_train) = _figure(2, 6.5, 4.8)
     for c, (combo, colour) in enumerate(zip(population.combinations, _colours(len(population.combinations)))):
@@ -317,7 +376,7 @@ def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, 
     rows_field, cols_field = swept
     panels = [("final_eval_return", "final eval return (mean over seeds)", "viridis", None)]
     if threshold is not None:
-        panels.append(("solved_fraction", f"fraction of seeds solved (>= {threshold:g})", "Greens", (0.0, 1.0)))
+        panels.append(("solved_at_end_fraction", f"fraction of seeds solved at the end (>= {threshold:g})", "Greens", (0.0, 1.0)))
     fig, axes = _figure(len(panels), 6.2, 5)
     for ax, (column, what, cmap, limits) in zip(axes, panels):
         grid = summary.pivot_table(index=rows_field, columns=cols_field, values=column, aggfunc="mean", dropna=False)
@@ -328,7 +387,7 @@ def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, 
         for i, j in np.ndindex(data.shape):
             if np.isfinite(data[i, j]):
                 dark = (data[i, j] - vmin) / ((vmax - vmin) or 1.0) < 0.5 if cmap == "viridis" else data[i, j] > 0.5
-                text = f"{data[i, j]:.0%}" if column == "solved_fraction" else f"{data[i, j]:.3g}"
+                text = f"{data[i, j]:.0%}" if column == "solved_at_end_fraction" else f"{data[i, j]:.3g}"
                 ax.text(j, i, text, ha="center", va="center", color="white" if dark else "black", fontsize=9)
         ax.set_xticks(range(len(grid.columns)), [f"{v:g}" for v in grid.columns])
         ax.set_yticks(range(len(grid.index)), [f"{v:g}" for v in grid.index])
@@ -348,14 +407,17 @@ def write_results(run_dir: str | Path, result, population: Population, title: st
     episodes = episode_table(result.episodes, population)
     evaluations = eval_table(result.evaluations, population)
     losses = loss_table(result.losses, population)
+    divergence = divergence_table(getattr(result, "divergence", None), population)
     write_table(episodes, run_dir / "episodes")
     write_table(evaluations, run_dir / "eval")
     write_table(losses, run_dir / "losses")
-    summary = summarise(evaluations, losses, population, threshold)
+    write_table(divergence, run_dir / "divergence")
+    summary = summarise(evaluations, losses, population, threshold, divergence)
     markdown = summary_markdown(summary, population.swept, title, threshold)
     write_table(summary, run_dir / "summary")
     (run_dir / "summary.md").write_text(markdown)
-    plot_learning_curves(evaluations, episodes, population, run_dir / "learning_curves.png", title, total_steps, threshold)
+    plot_learning_curves(evaluations, episodes, population, run_dir / "learning_curves.png", title, total_steps, threshold,
+                         divergence=divergence)
     if len(population.swept) == 2:
         plot_heatmap(summary, population.swept, run_dir / "heatmap.png", title, threshold)
     return summary, markdown

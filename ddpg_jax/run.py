@@ -28,12 +28,15 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence, TextIO
 
+import numpy as np
+
 from ddpg_jax import checkpoint, driver, loggers, outputs, rundir, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
 
 EXIT_USAGE = 2
+EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
 EXIT_INTERRUPTED = 130
 CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold")
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -238,6 +241,7 @@ class ProgressBar:
             f"{_si(metrics['time/agent_steps_per_second'])} agent-steps/s",
             f"eval {_fixed(metrics['eval/episode_return'])}",
             f"train {_fixed(metrics['train/episode_return'])}",
+            *([f"{metrics['diverged']:,} of {metrics['members_total']:,} diverged"] if metrics.get("diverged") else []),
             f"{_clock(elapsed)} elapsed, ETA {_clock(elapsed * (1 - done) / this_run) if this_run else '?'}",
         ]
         self._write(" | ".join(parts))
@@ -315,7 +319,9 @@ the run directory holds config.json, episodes.csv, eval.csv, losses.csv, summary
 learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
 ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 
-exit status: 0 done, 2 bad input (nothing written), 130 interrupted or past --time-limit (resume with --resume)."""
+exit status: 0 done; 2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
+parameters: a warning and summary.csv say which; every result is written); 130 interrupted or past --time-limit
+(resume with --resume)."""
 
 
 def _out_dir(text: str) -> Path:
@@ -472,7 +478,28 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
               f"first chunk {t['first_chunk']:.1f} s, compilation included)")
     print(f"results in {run_dir}")
+    warning = divergence_warning(result.divergence, population)
+    if warning:
+        sys.stdout.flush()  # the warning is the last line, after the summary
+        print(warning, file=sys.stderr)
+        return EXIT_DIVERGED
     return 0
+
+
+def divergence_warning(divergence: Mapping[str, Any], population: Population, most: int = 4) -> str | None:
+    """One line naming the combinations with diverged members, how many and from which step; None if none."""
+    first = outputs.first_divergence(divergence)
+    if first.empty:
+        return None
+    per_combination = first.groupby(population.combination[first.index.to_numpy()])
+    parts = []
+    for c, steps in per_combination:
+        seeds = int(np.sum(population.combination == c))
+        where = f"{outputs.combination_label(population.combinations[c])}: " if population.swept else ""
+        parts.append(f"{where}{len(steps)} of {seeds} seeds from step {int(steps.min()):,}")
+    more = f"; and {len(parts) - most} more combinations" if len(parts) > most else ""
+    return (f"warning: {len(first):,} of {population.size:,} members diverged (their losses or parameters became NaN or inf): "
+            f"{'; '.join(parts[:most])}{more}; they are left out of the means (see divergence.csv); exit status {EXIT_DIVERGED}")
 
 
 def write_run_results(run_dir: Path, spec: RunSpec, population: Population, result: driver.RunResult) -> str:

@@ -80,6 +80,9 @@ class ChunkMetrics(NamedTuple):
     episodes: EpisodeLog  # each [P, chunk_iterations, num_envs]
     losses: Any  # the algorithm's UpdateMetrics, each [P]: means over the chunk's updates (NaN before learning)
     evaluation: EvalResult  # each [P, eval_episodes], at the end of the chunk
+    # [P] int32: the first iteration of the chunk whose update had a non-finite loss, or the
+    # chunk's last iteration if only the parameters at its end are non-finite; -1: all finite.
+    nonfinite: jax.Array
 
 
 class Trainer(NamedTuple):
@@ -152,14 +155,23 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             k_sample, k_update = keys
             return algorithm.update(agent, replay.sample(buffer, k_sample, config.batch_size), k_update, hp)
 
+        def checked_update(agent, keys):
+            agent, metrics = one_update(agent, keys)
+            return agent, (metrics, algorithm.finite(agent, metrics))
+
         n = config.updates_per_step
         keys = jax.random.split(key, 2 * n)  # the first n draw the minibatches, the next n go to the updates
-        agent, metrics = jax.lax.scan(one_update, agent, (keys[:n], keys[n:]))
-        return agent, jax.tree.map(jnp.nanmean, metrics)  # NaN: an update that leaves a part alone (TD3's actor)
+        agent, (metrics, finite) = jax.lax.scan(checked_update, agent, (keys[:n], keys[n:]))
+        # NaN: an update that leaves a part alone (TD3's actor); finite: every update stayed so (see Algorithm.finite)
+        return agent, jax.tree.map(jnp.nanmean, metrics), jnp.all(finite)
+
+    def learns(iteration: jax.Array) -> jax.Array:
+        """Whether iteration ``iteration`` (vectorised steps so far) updates the networks."""
+        return iteration * n_envs + n_envs >= max(config.learning_starts, 1)
 
     def skip_learning(agent, buffer, key, hp):
-        nan = jnp.float32(jnp.nan)
-        return agent, algorithm.metrics(*(nan for _ in algorithm.metrics._fields))
+        nan = jnp.float32(jnp.nan)  # placeholders: no update, so nothing to diverge
+        return agent, algorithm.metrics(*(nan for _ in algorithm.metrics._fields)), jnp.bool_(True)
 
     def member_step(m: MemberState, hp: HParams, iteration: jax.Array):
         key, k_random, k_noise, k_env, k_reset, k_learn = jax.random.split(m.key, 6)
@@ -192,8 +204,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         )
 
         # 5. learn (the predicate is unbatched: a real branch, not a select)
-        ready = steps_before + n_envs >= max(config.learning_starts, 1)
-        agent, metrics = jax.lax.cond(ready, learn, skip_learning, m.agent, buffer, k_learn, hp)
+        agent, metrics, finite = jax.lax.cond(learns(iteration), learn, skip_learning, m.agent, buffer, k_learn, hp)
 
         m = m._replace(
             agent=agent,
@@ -205,7 +216,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             episode_length=jnp.where(done, 0, episode_length),
             key=key,
         )
-        return m, (log, metrics)
+        return m, (log, metrics, finite)
 
     def evaluate_member(m: MemberState) -> tuple[MemberState, EvalResult]:
         """``eval_episodes`` noise-free episodes from fresh resets, run to their end."""
@@ -237,6 +248,21 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         )
         return m, EvalResult(ret.astype(jnp.float32), length, terminated)
 
+    def first_nonfinite(finite: jax.Array, iterations: jax.Array, agent) -> jax.Array:
+        """``ChunkMetrics.nonfinite``: divergence, found by reductions over what a chunk has anyway.
+
+        ``finite`` [T, P] says, per iteration, whether its updates stayed finite (the
+        algorithm's ``finite``: NaN placeholders, before learning starts or for a part an
+        update leaves alone, are not divergence); the parameters of the algorithm's
+        ``networks`` are checked once, at the end. Each member's answer depends on its own
+        values only.
+        """
+        bad = ~finite  # [T, P]
+        nets = jax.tree.leaves([getattr(agent, name) for name in algorithm.networks])
+        params_finite = jnp.stack([jnp.isfinite(x.reshape(x.shape[0], -1)).all(axis=1) for x in nets]).all(axis=0)
+        first = jnp.where(bad.any(axis=0), jnp.argmax(bad, axis=0), iterations.shape[0] - 1)
+        return jnp.where(bad.any(axis=0) | ~params_finite, iterations[first], -1).astype(jnp.int32)
+
     # ------------------------------------------------------------------ population
     def init(keys: jax.Array, hparams: HParams) -> TrainState:
         return TrainState(members=jax.vmap(init_member)(keys, hparams), iteration=jnp.zeros((), jnp.int32))
@@ -246,7 +272,8 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             return jax.vmap(member_step, in_axes=(0, 0, None))(members, hparams, iteration)
 
         iterations = state.iteration + jnp.arange(config.chunk_iterations, dtype=jnp.int32)
-        members, (log, losses) = jax.lax.scan(body, state.members, iterations)
+        members, (log, losses, finite) = jax.lax.scan(body, state.members, iterations)
+        nonfinite = first_nonfinite(finite, iterations, members.agent)
         if config.eval_episodes:
             members, evaluation = jax.vmap(evaluate_member)(members)
         else:  # no evaluation: empty [P, 0] results keep the metrics' structure
@@ -255,7 +282,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         log = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), log)  # [T, P, E] -> [P, T, E]
         losses = jax.tree.map(lambda x: jnp.nanmean(x, axis=0) if x.shape[0] else x, losses)
         new_state = TrainState(members=members, iteration=state.iteration + config.chunk_iterations)
-        return new_state, ChunkMetrics(log, losses, evaluation)
+        return new_state, ChunkMetrics(log, losses, evaluation, nonfinite)
 
     def train(keys: jax.Array, hparams: HParams):
         state = init(keys, hparams)

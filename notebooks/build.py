@@ -142,10 +142,10 @@ display(Image(f"{run_dir}/heatmap.png"))'''
 report = summary[(summary["ou_theta"] == 0.25) & (summary["ou_max_sigma"] == 0.3)]
 best = summary.sort_values("final_eval_return", ascending=False).iloc[0]
 print("the report's choice (theta 0.25, sigma 0.3):")
-print(report[["final_eval_return", "ci95_low", "ci95_high", "solved_fraction"]].to_string(index=False))
+print(report[["final_eval_return", "ci95_low", "ci95_high", "solved_at_end_fraction"]].to_string(index=False))
 print(f"the best cell: theta {best['ou_theta']}, sigma {best['ou_max_sigma']}: "
       f"{best['final_eval_return']:.1f} [{best['ci95_low']:.1f}, {best['ci95_high']:.1f}], "
-      f"solved {best['solved_fraction']:.0%}")'''
+      f"solved at the end {best['solved_at_end_fraction']:.0%}")'''
         ),
         new_markdown_cell("## OU against Gaussian, epsilon-random and pink noise\n\nThe noise process is static (it picks code), so each is its own compile; the seeds are the same."),
         new_code_cell(
@@ -158,7 +158,7 @@ for noise in ["ou", "gaussian", "epsilon", "coloured"]:
     res = run_population(cfg, pop)
     s = outputs.summarise(outputs.eval_table(res.evaluations, pop), outputs.loss_table(res.losses, pop), pop, 90.0)
     rows.append({"noise": "pink (beta=1)" if noise == "coloured" else noise, **s.iloc[0][
-        ["final_eval_return", "ci95_low", "ci95_high", "solved_fraction"]].to_dict()})
+        ["final_eval_return", "ci95_low", "ci95_high", "solved_at_end_fraction"]].to_dict()})
 display(pd.DataFrame(rows))'''
         ),
     ]

@@ -396,6 +396,38 @@ def test_force_replaces_a_run_and_a_corrupt_checkpoint_is_an_error(tmp_path, cap
     assert (out / checkpoint.CHECKPOINT_FILE).read_bytes().startswith(b"PK\x03\x04 not")  # left for the user to inspect
 
 
+REWARD_SCALES = TINY.replace("members_per_chunk=3)", ")").replace(
+    'sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}', "sweep = {'reward_scale': [1.0, %s]}")
+
+
+@pytest.mark.slow
+def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_path, capsys):
+    """reward_scale=1e30 overflows the critic's loss: those members diverge; the others are untouched.
+
+    "Untouched" is measured against the same population with a sane value in its place:
+    one program shape, so members 0 and 1 must agree to the bit, NaNs next to them or not."""
+    absurd, sane = tmp_path / "absurd", tmp_path / "sane"
+    assert run.main([str(write_config(tmp_path, REWARD_SCALES % "1e30", "a.py")), "--out", str(absurd)]) == run.EXIT_DIVERGED
+    captured = capsys.readouterr()
+    last = captured.err.strip().splitlines()[-1]
+    assert last.startswith("warning: 2 of 4 members diverged") and "reward_scale=1e+30: 2 of 2 seeds from step " in last, last
+    assert "exit status 3" in last and "2 of 4 diverged" in captured.err  # the progress line says so too
+    summary = pd.read_csv(absurd / "summary.csv")
+    assert summary["diverged"].tolist() == [0, 2] and summary["seeds_in_mean"].tolist() == [2, 0]
+    assert summary["diverged_from_step"].iloc[1] <= 1000 and np.isnan(summary["final_eval_return"].iloc[1])
+    assert "| diverged |" in captured.out and "2 from step" in (absurd / "summary.md").read_text()
+    divergence = pd.read_csv(absurd / "divergence.csv")
+    assert divergence["member"].tolist() == [2, 3] and (divergence["reward_scale"] == 1e30).all()
+    assert divergence["step"].tolist() == [128, 128]  # the first update (learning_starts): its critic loss is inf
+
+    assert run.main([str(write_config(tmp_path, REWARD_SCALES % "2.0", "s.py")), "--out", str(sane), "--quiet"]) == 0
+    assert "diverged" not in capsys.readouterr().err and pd.read_csv(sane / "divergence.csv").empty
+    for name in ("eval.csv", "episodes.csv", "losses.csv"):
+        a, b = (pd.read_csv(d / name) for d in (absurd, sane))
+        pd.testing.assert_frame_equal(a[a.member < 2].reset_index(drop=True), b[b.member < 2].reset_index(drop=True), check_exact=True)
+    jax.tree.map(lambda x, y: np.testing.assert_array_equal(x[:2], y[:2]), checkpoint.load_params(absurd), checkpoint.load_params(sane))
+
+
 def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
     import io
 

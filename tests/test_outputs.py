@@ -120,17 +120,46 @@ def test_summary_per_combination(population):
     assert summary.loc[0, "final_eval_return"] == pytest.approx(1.0)  # seeds 0, 1, 2
     assert summary.loc[0, "ci95_low"] >= 0.0 and summary.loc[0, "ci95_high"] <= 2.0
     assert summary.loc[3, "final_eval_return"] == pytest.approx((30 + 31 + 100) / 3)
-    assert summary.loc[3, "solved_fraction"] == pytest.approx(1 / 3)
+    assert summary.loc[3, "ever_solved_fraction"] == pytest.approx(1 / 3)
     assert summary.loc[3, "median_steps_to_solve"] == 2000
-    assert summary.loc[0, "solved_fraction"] == 0.0 and math.isnan(summary.loc[0, "median_steps_to_solve"])
+    assert summary.loc[0, "ever_solved_fraction"] == 0.0 and math.isnan(summary.loc[0, "median_steps_to_solve"])
     assert summary.loc[2, "final_critic_loss"] == pytest.approx(2.0)
     assert (summary["ou_theta"].tolist(), summary["ou_max_sigma"].tolist()) == ([0.15, 0.15, 0.25, 0.25], [0.3, 0.6, 0.3, 0.6])
 
     markdown = outputs.summary_markdown(summary, population.swept, "test", 90.0)
     assert "| ou_theta | ou_max_sigma |" in markdown and "33%" in markdown and "reached 90" in markdown
     unknown = outputs.summarise(evals, losses, population, threshold=None)
-    assert unknown["solved_fraction"].isna().all()
+    assert unknown["ever_solved_fraction"].isna().all()
     assert "solved" not in outputs.summary_markdown(unknown, population.swept, "test", None).splitlines()[2]
+
+
+def test_solved_at_end_and_ever_solved_are_two_columns_and_diverged_seeds_leave_the_means(population):
+    returns = np.array([[10.0 * c + s] * 3 for c in range(4) for s in range(SEEDS)])
+    returns[0] = [10.0, 100.0, 50.0]  # combination 0: solved at step 2000, not at the end
+    returns[1] = [10.0, 20.0, 95.0]  # ... solved at the end
+    returns[4] = [4.0, 1e6, 1e6]  # combination 1: diverged at step 1500; what it evaluated after is no policy's return
+    returns[5] = [5.0, 100.0, 100.0]  # diverged at step 2500, after an evaluation that solved it
+    result = synthetic_result(population, returns)
+    divergence = {"member": np.array([5, 4, 4]), "step": np.array([2500, 1500, 2000])}  # the first step per member counts
+    evals = outputs.eval_table(result.evaluations, population)
+    losses = outputs.loss_table(result.losses, population)
+    summary = outputs.summarise(evals, losses, population, 90.0, divergence)
+    assert summary.loc[0, ["ever_solved_fraction", "solved_at_end_fraction"]].tolist() == pytest.approx([2 / 3, 1 / 3])
+    c1 = summary.loc[1]
+    assert (c1["seeds"], c1["seeds_in_mean"], c1["diverged"], c1["diverged_from_step"]) == (3, 1, 2, 1500)
+    assert c1["final_eval_return"] == c1["ci95_low"] == c1["ci95_high"] == pytest.approx(10.0)  # member 3 alone: n = 1
+    assert (c1["ever_solved_fraction"], c1["solved_at_end_fraction"]) == pytest.approx((1 / 3, 0.0))  # member 5 solved before it diverged
+    assert summary.loc[2, ["seeds_in_mean", "diverged"]].tolist() == [3, 0] and np.isnan(summary.loc[2, "diverged_from_step"])
+    markdown = outputs.summary_markdown(summary, population.swept, "test", 90.0)
+    header = markdown.splitlines()[2]
+    assert "| seeds | diverged | final eval return | 95% CI | solved at end | ever solved |" in header
+    row = markdown.splitlines()[5]
+    assert row.startswith("| 1 | 0.15 | 0.6 | 1 of 3 | 2 from step 1,500 | 10.00 | [10.00, 10.00] | 0% | 33% |"), row
+    assert "leaves out 3 seeds that diverged" in markdown and "non-finite" in markdown
+    clean = outputs.summary_markdown(outputs.summarise(evals, losses, population, 90.0), population.swept, "test", 90.0)
+    assert "| diverged |" not in clean and "No seed diverged" in clean
+    curves = outputs.member_eval_curves(evals, divergence)
+    assert np.isnan(curves.loc[4, [2000, 3000]]).all() and curves.loc[4, 1000] == 4.0 and curves.loc[5, 2000] == 100.0
 
 
 def test_solve_thresholds_are_known_for_the_report_environments():

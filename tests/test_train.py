@@ -40,6 +40,49 @@ def test_chunk_shapes_and_episode_log():
     assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
 
 
+def test_divergence_is_found_per_member_from_losses_and_final_parameters():
+    """``ChunkMetrics.nonfinite``: the first iteration with a non-finite loss, or the chunk's last for bad parameters."""
+    cfg = TINY.replace(learning_starts=600)  # chunk 0 (iterations 0-499) does not learn: its NaN losses are placeholders
+    trainer = make_train(cfg)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1e30]}, seeds=1)  # 1e30 overflows the critic loss (inf)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    kernel = state.members.agent.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
+    poisoned = jax.tree.map(lambda x: x, state.members.agent.actor)
+    poisoned["params"]["MLP_0"]["Dense_0"]["kernel"] = kernel.at[1, 0, 0].set(jnp.nan)  # member 1's actor: one NaN weight
+    state = state._replace(members=state.members._replace(agent=state.members.agent._replace(actor=poisoned)))
+    state, m0 = trainer.chunk(state, pop.hparams)
+    assert np.asarray(m0.nonfinite).tolist() == [-1, cfg.chunk_iterations - 1, -1]  # only the parameters tell, at the end
+    state, m1 = trainer.chunk(state, pop.hparams)
+    first_update = cfg.learning_starts - 1  # iteration 599 learns: (599 + 1) * 1 env >= 600
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update]  # member 1's NaN actor makes NaN losses
+
+
+def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
+    """TD3 (one update per step, policy_delay 2): the actor loss between two actor updates is a NaN placeholder.
+
+    A healthy member never diverges; member 1's NaN actor (its actions are random, so the
+    buffer stays finite) diverges at the first actor update, one iteration after learning
+    starts, and not at the critic-only update before it; member 2's NaN in its second
+    critic is seen in the parameters the algorithm names (``critics``, stacked)."""
+    cfg = TINY.replace(algorithm="td3", learning_starts=600, random_steps=10_000)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1.0]}, seeds=1)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    agent = state.members.agent
+    actor = jax.tree.map(lambda x: x, agent.actor)
+    actor["params"]["MLP_0"]["Dense_0"]["kernel"] = actor["params"]["MLP_0"]["Dense_0"]["kernel"].at[1, 0, 0].set(jnp.nan)
+    critics = jax.tree.map(lambda x: x, agent.critics)
+    critics["params"]["MLP_0"]["Dense_0"]["kernel"] = critics["params"]["MLP_0"]["Dense_0"]["kernel"].at[2, 1, 0, 0].set(jnp.nan)
+    state = state._replace(members=state.members._replace(agent=agent._replace(actor=actor, critics=critics)))
+    state, m0 = trainer.chunk(state, pop.hparams)
+    last = cfg.chunk_iterations - 1
+    assert np.asarray(m0.nonfinite).tolist() == [-1, last, last]  # no update yet: only the parameters tell
+    state, m1 = trainer.chunk(state, pop.hparams)
+    first_update = cfg.learning_starts - 1  # critics only (update 1); update 2 (the next iteration) trains the actor
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update + 1, first_update]
+    assert np.isfinite(np.asarray(m1.losses.actor_loss)[0])  # the chunk's mean skips the placeholders
+
+
 def test_truncation_stores_the_true_final_observation():
     cfg = TINY.replace(total_steps=200, eval_every=200, max_episode_steps=100, learning_starts=10_000)
     trainer = make_train(cfg)

@@ -14,6 +14,11 @@ trainer can vmap it over a population and scan it over steps:
 ``metrics`` (the NamedTuple type ``update`` returns) names the columns of ``losses.csv``,
 the summary's ``final_*`` columns and the logged losses; ``networks`` names the agent's
 fields written to ``params/``, and ``policy`` the one that ``act`` takes.
+
+``finite(agent, metrics)`` tells the trainer's divergence check whether one update stayed
+finite, from the agent after it and its metrics. The default asks every metric to be
+finite; an algorithm whose update leaves a metric as a NaN placeholder on some updates
+(TD3's actor loss between delayed actor updates) says when that NaN is not divergence.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from ddpg_jax.buffer import Transition
 from ddpg_jax.config import HParams
@@ -35,6 +41,12 @@ class Spaces(NamedTuple):
     high: tuple[float, ...]
 
 
+def all_finite(agent, metrics) -> jax.Array:
+    """The default ``Algorithm.finite``: every metric of the update is finite."""
+    del agent
+    return jnp.all(jnp.stack([jnp.isfinite(x) for x in metrics]))
+
+
 class Algorithm(NamedTuple):
     """One off-policy algorithm, bound to its networks (see the module docstring)."""
 
@@ -44,3 +56,4 @@ class Algorithm(NamedTuple):
     metrics: type  # the NamedTuple of scalars that update returns: one losses.csv column each
     networks: tuple[str, ...]  # the agent's fields saved to params/
     policy: str = "actor"  # the agent's field that act takes (best_actor is its best evaluation's copy)
+    finite: Callable[[Any, Any], jax.Array] = all_finite  # (agent after an update, its metrics) -> () bool

@@ -127,6 +127,16 @@ def update(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams, ac
     return agent, UpdateMetrics(critic_loss=c_loss / 2.0, actor_loss=a_loss, q_mean=jnp.mean(q))
 
 
+def finite(agent: AgentState, metrics: UpdateMetrics, policy_delay: int) -> jax.Array:
+    """Whether an update stayed finite: its actor loss counts only on the updates that trained the actor.
+
+    ``agent`` is the state after the update, so ``agent.updates`` counts it; between two
+    actor updates the actor loss is a NaN placeholder, not divergence.
+    """
+    actor_step = agent.updates % policy_delay == 0
+    return jnp.isfinite(metrics.critic_loss) & jnp.isfinite(metrics.q_mean) & (jnp.isfinite(metrics.actor_loss) | ~actor_step)
+
+
 def make(config: Config, spaces: Spaces) -> Algorithm:
     """TD3 with the report's network shapes for its actor and both critics."""
     actor_net = Actor(config.hidden_sizes, config.activation, spaces.action_dim, spaces.low, spaces.high, config.layer_norm)
@@ -145,4 +155,5 @@ def make(config: Config, spaces: Spaces) -> Algorithm:
         act=actor_net.apply,
         metrics=UpdateMetrics,
         networks=("actor", "critics", "target_actor", "target_critics"),
+        finite=lambda agent, metrics: finite(agent, metrics, config.policy_delay),
     )
