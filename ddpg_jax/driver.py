@@ -23,6 +23,7 @@ the compiled chunk is the same function of it.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import time
 import warnings
@@ -221,13 +222,25 @@ def _param_trees(state, networks: Sequence[str]) -> dict:
 
 # --------------------------------------------------------------------------- checkpoints
 def run_fingerprint(config: Config, population: Population, members_per_slice: int) -> dict:
-    """What a checkpoint must share with the run that resumes it (JSON-able, exact)."""
+    """What a checkpoint must share with the run that resumes it (JSON-able, exact).
+
+    Seeds and hyperparameters are listed, or for a population of more than
+    ``FINGERPRINT_LIST_LIMIT`` members given by a digest, which keeps the meta small."""
     return {
         "config": config.to_dict(),
-        "seeds": [int(s) for s in population.seeds],
-        "hparams": {name: np.asarray(getattr(population.hparams, name)).tolist() for name in SWEEPABLE_FIELDS},
+        "seeds": _exact(np.asarray(population.seeds, np.int64)),
+        "hparams": {name: _exact(np.asarray(getattr(population.hparams, name))) for name in SWEEPABLE_FIELDS},
         "slice_size": members_per_slice,
     }
+
+
+FINGERPRINT_LIST_LIMIT = 10_000
+
+
+def _exact(values: np.ndarray):
+    if values.size <= FINGERPRINT_LIST_LIMIT:
+        return values.tolist()
+    return {"sha256": hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest(), "dtype": str(values.dtype), "size": int(values.size)}
 
 
 @dataclasses.dataclass
@@ -338,6 +351,7 @@ def run_population(
     trainer: Trainer | None = None,
     devices=None,
     stop_fn: Callable[[], bool] | None = None,
+    started_fn: Callable[[], None] | None = None,
 ) -> RunResult:
     """Train every member of ``population`` for ``config.total_steps`` and return the records.
 
@@ -368,6 +382,9 @@ def run_population(
       stop_fn: asked after every chunk; when it returns True, the run writes a
         checkpoint (whatever ``checkpoint_every`` says) and stops by raising
         ``KeyboardInterrupt``: a time limit that loses no finished chunk.
+      started_fn: called once the checkpoint (if any) is restored and checked, before
+        the first chunk: what a caller writes there is not written for a run that its
+        checkpoint refuses.
 
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
     resume point, and the exception propagates.
@@ -389,6 +406,8 @@ def run_population(
     if checkpoint_dir is not None:
         position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices, schema)
     position = position or _Position(Records(schema))
+    if started_fn is not None:
+        started_fn()
 
     diverged = set(position.records.table("divergence")["member"].tolist())  # members already reported
     timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}

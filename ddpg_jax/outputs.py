@@ -83,9 +83,13 @@ def environment_info() -> dict:
 
 # --------------------------------------------------------------------------- tidy tables
 def member_frame(population: Population) -> pd.DataFrame:
-    """member, combination, seed and the swept values, one row per member."""
-    columns = ["member", "combination", "seed", *population.swept]
-    return pd.DataFrame(population.member_table(), columns=columns)
+    """member, combination, seed and the swept values, one row per member (``Population.member_table``, as columns)."""
+    combination = np.asarray(population.combination, np.int64)
+    columns = {"member": np.arange(population.size, dtype=np.int64), "combination": combination,
+               "seed": np.asarray(population.seeds, np.int64)}
+    for name in population.swept:
+        columns[name] = np.array([c[name] for c in population.combinations], np.float64)[combination]
+    return pd.DataFrame(columns)
 
 
 def _with_members(columns: Mapping[str, np.ndarray], population: Population, order: Sequence[str]) -> pd.DataFrame:

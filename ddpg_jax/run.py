@@ -21,6 +21,7 @@ import math
 import os
 import re
 import runpy
+import signal
 import sys
 import time
 import types
@@ -30,7 +31,7 @@ from typing import Any, Mapping, Sequence, TextIO
 
 import numpy as np
 
-from ddpg_jax import checkpoint, driver, loggers, outputs, rundir, sharding
+from ddpg_jax import checkpoint, driver, loggers, memory, outputs, rundir, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
@@ -324,6 +325,13 @@ parameters: a warning and summary.csv say which; every result is written); 130 i
 (resume with --resume)."""
 
 
+def _memory_size(text: str) -> int:
+    try:
+        return memory.parse_size(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _out_dir(text: str) -> Path:
     if not text.strip():  # Path("") is Path("."): the current directory
         raise argparse.ArgumentTypeError(f"{text!r} is empty; give a directory for the run, e.g. runs/NAME")
@@ -347,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS",
                         help="stop at the first chunk boundary after SECONDS, with a checkpoint (exit 130; --resume continues)")
+    parser.add_argument("--memory-limit", type=_memory_size, metavar="SIZE",
+                        help="plan the population's slices for devices of SIZE memory each, e.g. 16GiB (default: the free "
+                             "memory the device reports, or half the available host memory on the CPU)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar (the summary is still printed at the end)")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
@@ -370,6 +381,7 @@ class _Plan:
     run_dir: Path | None  # None until claimed, for a default directory
     resuming: bool
     record: dict
+    notes: list = dataclasses.field(default_factory=list)  # lines for the start of the run (the memory plan)
 
 
 def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
@@ -388,6 +400,7 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
             "--seeds": args.seeds is not None,
             "--out": args.out is not None,
             "--force": args.force,
+            "--memory-limit": args.memory_limit is not None,
         }
         given = [flag for flag, on in conflicting.items() if on]
         if given:
@@ -401,7 +414,8 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         except checkpoint.CheckpointError as e:
             raise UsageError(str(e)) from None
         population = _population(spec)
-        return _Plan(spec, population, _trainer(spec.config), args.resume, True, record)
+        trainer = _trainer(spec.config)
+        return _Plan(spec, population, trainer, args.resume, True, record, notes=_resume_memory_notes(spec, population, trainer))
 
     if args.config_file is None:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
@@ -411,15 +425,74 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     if run_dir is not None:
         check_out_dir(run_dir, args.force)
     trainer = _trainer(spec.config)
+    memory_plan = plan_memory(spec.config, population, trainer, args.memory_limit)
+    if memory_plan.members_per_chunk != spec.config.members_per_chunk:  # the slices that fit: the run's own from now on
+        spec = dataclasses.replace(spec, config=spec.config.replace(members_per_chunk=memory_plan.members_per_chunk))
+        trainer = trainer._replace(config=spec.config)
     record = {
         **spec.to_json(),
         "config_file": str(Path(args.config_file).absolute()),
-        "members": population.member_table(),
+        "members": member_record(spec, population),
+        "memory_plan": memory_plan.to_json(),
         "command": [sys.executable, "-m", "ddpg_jax.run", *argv],
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "environment": outputs.environment_info(),
     }
-    return _Plan(spec, population, trainer, run_dir, False, record)
+    notes = [memory_plan.describe()]
+    if 0 < memory_plan.requested != memory_plan.members_per_chunk:
+        notes.append(f"note: members_per_chunk={memory_plan.requested} does not fit the device; "
+                     f"using members_per_chunk={memory_plan.members_per_chunk}")
+    return _Plan(spec, population, trainer, run_dir, False, record, notes=notes)
+
+
+MEMBER_TABLE_LIMIT = 10_000
+"""Up to this many members, config.json lists each one; beyond, it gives the rule that numbers them."""
+
+
+def member_record(spec: RunSpec, population: Population):
+    """config.json's ``members``: one entry per member, or for a huge population the rule (every table has the columns)."""
+    if population.size <= MEMBER_TABLE_LIMIT:
+        return population.member_table()
+    return {
+        "count": population.size,
+        "combinations": len(population.combinations),
+        "seeds_per_combination": spec.seeds,
+        "rule": "member k is combination k // seeds_per_combination of the sweep (see sweep, sweep_mode, tied) "
+                "with seed base_seed + k % seeds_per_combination; every table has member, combination, seed and the swept values",
+    }
+
+
+def plan_memory(config: Config, population: Population, trainer, limit: int | None) -> memory.MemoryPlan:
+    """The slices that fit the device (see :mod:`ddpg_jax.memory`); one line and exit 2 if not one member fits."""
+    import jax
+
+    devices = jax.devices()
+    try:
+        chosen = memory.plan(population.size, memory.member_estimate(trainer), memory.device_budget(devices, limit),
+                             len(devices), config.members_per_chunk)
+    except memory.DoesNotFit as e:
+        raise UsageError(str(e)) from None
+    if jax.process_count() > 1:  # every host must run the same slices: process 0's plan
+        from jax.experimental import multihost_utils
+
+        agreed = int(multihost_utils.broadcast_one_to_all(np.int64(chosen.members_per_chunk)))
+        chosen = dataclasses.replace(chosen, members_per_chunk=agreed)
+    return chosen
+
+
+def _resume_memory_notes(spec: RunSpec, population: Population, trainer) -> list[str]:
+    """A resumed run keeps its slices (its checkpoint needs them); say so if they may not fit this device."""
+    import jax
+
+    devices = jax.devices()
+    budget = memory.device_budget(devices)
+    need = memory.member_estimate(trainer)
+    size = driver.slice_size(population.size, spec.config.members_per_chunk)
+    per_device = -(-size // len(devices)) * need.total
+    if budget is None or per_device <= budget.per_device:
+        return []
+    return [f"warning: this run's slices of {size:,} members need ~{memory.format_bytes(per_device)} per device, more than the "
+            f"{memory.format_bytes(budget.per_device)} there is ({budget.source}); the run may run out of memory here"]
 
 
 def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -433,11 +506,19 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         plan.record.setdefault("resumed", []).append(
             {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv], "environment": here}
         )
-    if sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
-        checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
+
+    def write_config() -> None:  # a resume writes it only once its checkpoint is restored: a refused one writes nothing
+        if sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
+            checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
+
+    if not plan.resuming:
+        write_config()
 
     config, population = plan.spec.config, plan.population
     progress = None if args.quiet or not sharding.is_writer() else ProgressBar()
+    for line in plan.notes:
+        if progress or line.startswith(("note:", "warning:")):
+            print(line, file=sys.stderr)
     if progress:
         resumed_from = driver.describe_checkpoint(run_dir) if plan.resuming else None
         progress.note(
@@ -445,15 +526,23 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"{f' ({resumed_from})' if resumed_from else ''} -> {run_dir}; the first chunk includes compilation"
         )
     deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
-    live = None
-    if args.log and sharding.is_writer():
-        live = loggers.ChunkLogger(loggers.make_loggers(args.log, run_dir, plan.spec.to_json()), population, then=progress)
+    terminated = _StopOnSigterm(enabled=not args.distributed)  # a scheduler's SIGTERM: stop at the next chunk boundary
+    live = loggers.ChunkLogger([], population, then=progress) if args.log and sharding.is_writer() else None
+
+    def started() -> None:  # the checkpoint, if any, is restored and checked: a refused resume writes nothing
+        if plan.resuming:
+            write_config()
+        if live is not None:
+            live.loggers = loggers.make_loggers(args.log, run_dir, plan.spec.to_json())
+
     try:
-        result = driver.run_population(
-            config, population, progress_fn=live or progress, checkpoint_dir=run_dir,
-            checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
-            stop_fn=None if deadline is None else (lambda: time.monotonic() > deadline),
-        )
+        with terminated:
+            result = driver.run_population(
+                config, population, progress_fn=live or progress, checkpoint_dir=run_dir,
+                checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
+                stop_fn=lambda: terminated.asked or (deadline is not None and time.monotonic() > deadline),
+                started_fn=started,
+            )
         if progress:
             progress.close()
         if not sharding.is_writer():
@@ -463,7 +552,8 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if progress:
             progress.close()  # end the bar's line before the message
         saved = driver.describe_checkpoint(run_dir) or "no chunk finished yet"
-        print(f"interrupted ({saved}); continue with: python -m ddpg_jax.run --resume {run_dir}", file=sys.stderr)
+        why = "stopped by SIGTERM" if terminated.asked else "interrupted"
+        print(f"{why} ({saved}); continue with: python -m ddpg_jax.run --resume {run_dir}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
@@ -484,6 +574,32 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         print(warning, file=sys.stderr)
         return EXIT_DIVERGED
     return 0
+
+
+class _StopOnSigterm:
+    """While active, SIGTERM (what SLURM and other schedulers send before they kill a job) asks the run to stop
+    at the next chunk boundary, with a checkpoint, as --time-limit does; a second SIGTERM stops it at once, as Ctrl-C."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled, self.asked, self._previous = enabled, False, None
+
+    def _handle(self, signum, frame):
+        if self.asked:
+            raise KeyboardInterrupt("second SIGTERM")
+        self.asked = True
+        print("\nSIGTERM: stopping after this chunk, with a checkpoint (a second SIGTERM stops at once)", file=sys.stderr)
+
+    def __enter__(self):
+        if self.enabled:
+            try:
+                self._previous = signal.signal(signal.SIGTERM, self._handle)
+            except ValueError:  # not the main thread: signals cannot be handled here
+                self.enabled = False
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            signal.signal(signal.SIGTERM, self._previous)
 
 
 def divergence_warning(divergence: Mapping[str, Any], population: Population, most: int = 4) -> str | None:

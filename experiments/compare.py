@@ -36,7 +36,12 @@ def curves(run_dir: Path, q: bool = False):
         per_member = pd.read_csv(run_dir / "losses.csv").pivot_table(index="member", columns="step", values="q_mean")
     else:
         per_member = outputs.member_eval_curves(pd.read_csv(run_dir / "eval.csv"))
-    members = pd.DataFrame(record["members"]).set_index("member")
+    if isinstance(record["members"], list):
+        members = pd.DataFrame(record["members"]).set_index("member")
+    else:  # a huge population's config.json gives the rule, not the table
+        from ddpg_jax.run_dir import read_run_dir
+
+        members = outputs.member_frame(read_run_dir(run_dir)[0].population()).set_index("member")
     swept = [c for c in members.columns if c not in ("combination", "seed")]
     out = []
     for _, group in members.groupby("combination"):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -15,8 +17,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, run, rundir
+from ddpg_jax import checkpoint, driver, memory, outputs, run, rundir
 from ddpg_jax.config import FIELDS
+from ddpg_jax.train import make_train
 
 # See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
 if jax.config.jax_compilation_cache_dir is None:
@@ -83,6 +86,8 @@ BAD_SETS = [
     (["--set", "tau=-nan"], "tau=nan: must be a finite number"),
     (["--set", "actor_lr=1e-50"], "actor_lr=1e-50: must be > 0 in float32 (where it is 0)"),
     (["--set", "total_steps=3e9"], "total_steps=3000000000: must fit in int32"),
+    (["--memory-limit", "1KiB"], "one member needs ~123.7 KiB of device memory"),
+    (["--memory-limit", "lots"], "argument --memory-limit: 'lots' is not a size"),
 ]
 
 
@@ -164,7 +169,7 @@ def fake_run_dir(directory: Path, checkpointed: bool = False) -> Path:
     """A run directory as the CLI leaves one, without training: config.json (and a checkpoint's meta)."""
     directory.mkdir(parents=True)
     spec = run.apply_overrides(run.load_config_file(write_config(directory.parent)), {}, None)
-    checkpoint.write_json_atomic(directory / "config.json", spec.to_json())
+    checkpoint.write_json_atomic(directory / "config.json", {**spec.to_json(), "environment": outputs.environment_info()})
     (directory / "summary.csv").write_text("a finished run's summary")
     if checkpointed:
         (directory / "summary.csv").unlink()
@@ -225,6 +230,24 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
         fails(["--resume", running], capsys, f"is in use by process {os.getpid()} on ")
 
 
+def test_a_refused_resume_writes_nothing(tmp_path, capsys):
+    """A checkpoint of another run (other seeds) is refused after the lock is taken: config.json gets no "resumed" entry."""
+    run_dir = fake_run_dir(tmp_path / "run")
+    (run_dir / "summary.csv").unlink()
+    spec, _ = run.read_run_dir(run_dir)
+    population = spec.population()
+    meta = {**driver.run_fingerprint(spec.config, population, 3), "seeds": [9] * population.size,
+            "slice": 0, "chunks_done": 1, "num_slices": 3, "num_chunks": 3, "saved_at": "earlier"}
+    checkpoint.save_checkpoint(run_dir, {}, meta)
+    rundir.lock(run_dir).release()  # a run directory of this version has its lock file already
+    before = snapshot(run_dir)
+    fails(["--resume", run_dir, "--quiet"], capsys, "belongs to another run (seeds differ)")
+    after = snapshot(run_dir)
+    assert after.pop(".lock").startswith(f"process {os.getpid()} ".encode())  # the lock names its last holder: this process
+    before.pop(".lock")
+    assert after == before
+
+
 def test_claims_are_exclusive_and_default_names_unique(tmp_path):
     claimed = [rundir.claim(None, name="same", root=tmp_path / "runs") for _ in range(20)]
     assert len({d for d, _ in claimed}) == 20 and all(d.name.startswith("same-") for d, _ in claimed)
@@ -278,6 +301,22 @@ def test_a_config_file_named_with_spaces_or_unicode_names_its_run_portably(tmp_p
     assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "my sweep \u00e9.py")).name == "my_sweep__"
     assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "\u00e9t\u00e9.py")).name == "t_"
     assert run.load_config_file(write_config(tmp_path, TINY, "any name.py")).name == "tiny"  # an explicit name is kept
+
+
+def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_compactly(tmp_path, capsys):
+    """A million members (4 combinations x 250,000 seeds) of TINY: sliced to what fits, its config.json a few KB."""
+    out = tmp_path / "out"
+    argv = [str(write_config(tmp_path)), "--seeds", "250000", "--set", "members_per_chunk=0", "--out", str(out), "--memory-limit", "2GiB"]
+    plan = run.prepare(run.build_parser().parse_args(argv), argv)
+    per_member = memory.member_estimate(plan.trainer).total
+    budget = 2 * 2**30
+    chosen = plan.spec.config.members_per_chunk
+    assert 0 < chosen <= budget // per_member < chosen + 1  # as many as fit, the run's own from now on
+    assert plan.record["memory_plan"]["slices"] == -(-1_000_000 // chosen) > 1
+    assert plan.record["members"]["count"] == 1_000_000 and len(json.dumps(plan.record)) < 20_000
+    assert "1,000,000 members do not fit in" in plan.notes[0] and f"slices of {chosen:,}" in plan.notes[0]
+    assert not out.exists()
+    assert len(driver.run_fingerprint(plan.spec.config, plan.population, chosen)["seeds"]) == 3  # a digest, not a million seeds
 
 
 def test_set_values_are_typed_by_the_field():
@@ -365,6 +404,54 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
     assert trained == agent_steps_trained_after(4)  # it did not start over
 
     fails(["--resume", out], capsys, "already complete")
+
+
+@pytest.mark.slow
+def test_a_population_larger_than_the_device_is_sliced_automatically(tmp_path, capsys, finished_run):
+    """Room for 3.5 members (--memory-limit): TINY's 8 with members_per_chunk=0 ("as many as fit") run in
+    slices of 3, exactly as finished_run's explicit members_per_chunk=3, and resume like any run."""
+    config = write_config(tmp_path)
+    room = int(3.5 * memory.member_estimate(make_train(run.load_config_file(config).config)).total)
+    out = tmp_path / "run"
+    argv = [str(config), "--out", str(out), "--set", "members_per_chunk=0", "--memory-limit", str(room)]
+    assert run.main([*argv, "--time-limit", "1e-6"]) == 130  # stopped after its first chunk, with a checkpoint
+    err = capsys.readouterr().err
+    assert "8 members do not fit in" in err and "3 slices of 3 (members_per_chunk=3)" in err and "slice 1/3" in err
+    record = json.loads((out / "config.json").read_text())
+    assert record["config"]["members_per_chunk"] == 3 and record["memory_plan"]["requested_members_per_chunk"] == 0
+    assert run.main(["--resume", str(out)]) == 0
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
+        assert (out / name).read_text() == (finished_run / name).read_text(), name
+    jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
+    assert json.loads((out / "timings.json").read_text())["agent_steps_trained"] == agent_steps_trained_after(1)
+
+
+@pytest.mark.slow
+def test_sigterm_stops_at_the_next_chunk_boundary_and_the_resume_is_bit_identical(tmp_path, capsys, finished_run):
+    """What a scheduler (SLURM's preemption, a job's time limit) sends: stop after the chunk in progress, checkpointed."""
+    out = tmp_path / "run"
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    proc = subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(write_config(tmp_path)), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    lines = []
+    for line in proc.stderr:  # the progress bar writes one line per chunk off a terminal
+        lines.append(line)
+        if line.startswith("["):  # the first chunk is done (and checkpointed): the run is in its second
+            proc.send_signal(signal.SIGTERM)
+            break
+    _, rest = proc.communicate(timeout=300)
+    err = "".join(lines) + rest
+    assert proc.returncode == 130, err
+    assert "SIGTERM: stopping after this chunk" in err and f"continue with: python -m ddpg_jax.run --resume {out}" in err
+    stopped = re.search(r"stopped by SIGTERM \((\d) of 9 chunks checkpointed", err)
+    assert stopped and int(stopped.group(1)) >= 2, err  # it finished the chunk it was in, not only the one before
+    assert (out / checkpoint.CHECKPOINT_FILE).exists() and not (out / "summary.csv").exists()
+
+    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
+        assert (out / name).read_text() == (finished_run / name).read_text(), name
+    jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
+    assert json.loads((out / "timings.json").read_text())["agent_steps_trained"] == agent_steps_trained_after(int(stopped.group(1)))
 
 
 @pytest.mark.slow
