@@ -4,9 +4,11 @@
 
 Counts the arrays a member carries from chunk to chunk (replay buffer, the algorithm's
 networks, its Adam states, noise and environment state) with ``jax.eval_shape``: no device
-needed. The population that fits is an upper bound from the state alone; the scan's
+needed. The population that fits from the state alone is an upper bound; the scan's
 temporaries (one minibatch's activations and gradients per member) and the per-chunk
-episode log come on top, so leave headroom.
+episode log come on top. ``ddpg_jax.memory`` estimates those too (the last two
+columns), as the command line does when it slices a population to fit its device
+(``python -m ddpg_jax.run``, see ``--memory-limit``).
 """
 
 from __future__ import annotations
@@ -16,16 +18,12 @@ import sys
 from pathlib import Path
 
 import jax
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import print_table  # noqa: E402
 
-from ddpg_jax import Config, make_population, make_train, member_keys  # noqa: E402
-
-
-def nbytes(tree) -> int:
-    return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
+from ddpg_jax import Config, make_population, make_train, member_keys, memory  # noqa: E402
+from ddpg_jax.memory import nbytes  # noqa: E402
 
 
 def _size(n: int) -> str:
@@ -54,9 +52,12 @@ def main(argv=None):
         }
         total = nbytes(state)
         log = config.chunk_iterations * config.num_envs * (4 + 4 + 1 + 1)  # the chunk's episode log
+        estimate = memory.member_estimate(trainer)
         rows.append({"env": env, **{k: _size(v) for k, v in parts.items()},
                      "per member": f"{total / 2**20:.2f} MiB", "chunk log": f"{log / 2**10:.0f} KiB",
-                     f"members in {args.device_gib:g} GiB (state only)": int(args.device_gib * 2**30 // (total + log))})
+                     f"members in {args.device_gib:g} GiB (state only)": int(args.device_gib * 2**30 // (total + log)),
+                     "with temporaries": _size(estimate.total),
+                     f"members in {args.device_gib:g} GiB (with temporaries)": int(args.device_gib * 2**30 // estimate.total)})
     print(f"# {args.algorithm}, Table I config (buffer {Config().buffer_size}, hidden {Config().hidden_sizes}), float32")
     print_table(rows)
 

@@ -121,7 +121,9 @@ class Config:
     batch_size: int = _static(128, "minibatch size of each update", _positive)
     buffer_size: int = _static(50_000, "replay buffer capacity in transitions", _positive)
     noise: str = _static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", _one_of(NOISE_KINDS))
-    members_per_chunk: int = _static(0, "train at most this many members at once (0: all); larger populations run in chunks", _non_negative)
+    members_per_chunk: int = _static(
+        0, "train at most this many members at once (0: all; the command line: as many as fit the device); larger populations run in slices",
+        _non_negative)
 
     # ---- optimisation (sweepable) ----
     actor_lr: float = _sweepable(1e-4, "Adam learning rate of the actor", _positive)

@@ -1,11 +1,17 @@
 """The command line: ``python -m ddpg_jax.run config.py [options]`` trains a population into a run directory.
 
 Everything the user gives is checked before anything is written: a bad config file,
-an unknown or mistyped field, a value out of range, a sweep over a static field, an
-existing run directory or a bad ``--resume`` prints one ``error: ...`` line on stderr
-and exits with status 2, leaving no directory behind. Ctrl-C stops a run at its last
-checkpoint and exits with status 130; ``--resume RUN_DIR`` continues it and produces
-the same results as an uninterrupted run.
+an unknown or mistyped field, a value out of range (or not a finite float32), a sweep
+over a static field, a population that cannot fit the device even one member at a
+time, an existing run directory, an ``--out`` that is not a place for a new one or a
+bad ``--resume`` prints one ``error: ...`` line on stderr and exits with status 2,
+leaving no directory behind. The run directory is then claimed atomically and locked
+while this process writes it (:mod:`ddpg_jax.rundir`); the population is sliced to fit
+the device (:mod:`ddpg_jax.memory`). Ctrl-C stops a run at its last checkpoint, SIGTERM
+and ``--time-limit`` at the next chunk boundary with a checkpoint; both exit with
+status 130, and ``--resume RUN_DIR`` continues the run with the same results as an
+uninterrupted one. A run that finishes with diverged members (non-finite losses or
+parameters) says so in a last warning line and exits with status 3.
 
 The pieces are in their own modules: the host loop in :mod:`ddpg_jax.driver`, the
 checkpoint IO in :mod:`ddpg_jax.checkpoint`, the tables, summary and plots in
@@ -316,13 +322,16 @@ a config file is Python that defines:
   name = "mountaincar-theta"           optional: names the run directory (default: file stem)
   solve_threshold = 90.0               optional: overrides the environment's known threshold
 
-the run directory holds config.json, episodes.csv, eval.csv, losses.csv, summary.csv/.md,
+the run directory holds config.json, episodes.csv, eval.csv, losses.csv, divergence.csv, summary.csv/.md,
 learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
 ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 
+memory: members_per_chunk = 0 trains as many members at once as fit the device (the plan is printed and kept in
+config.json); --memory-limit SIZE plans for devices of SIZE.
+
 exit status: 0 done; 2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
-parameters: a warning and summary.csv say which; every result is written); 130 interrupted or past --time-limit
-(resume with --resume)."""
+parameters: a last warning line, summary.csv and divergence.csv say which; every result is written);
+130 stopped by Ctrl-C, SIGTERM or --time-limit, with a checkpoint (continue with --resume)."""
 
 
 def _memory_size(text: str) -> int:
@@ -350,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="override a config field, typed by the field: --set batch_size=64 --set hidden_sizes=64,64 (repeatable)")
     parser.add_argument("--seeds", type=int, metavar="N", help="seeds per combination (overrides the file's `seeds`)")
     parser.add_argument("--out", type=_out_dir, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>-<suffix>)")
-    parser.add_argument("--force", action="store_true", help="replace an existing run directory")
+    parser.add_argument("--force", action="store_true", help="replace an existing run directory (only one of run files, never the current directory or a parent)")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS",
@@ -527,6 +536,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         )
     deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
     terminated = _StopOnSigterm(enabled=not args.distributed)  # a scheduler's SIGTERM: stop at the next chunk boundary
+    past_deadline = lambda: deadline is not None and time.monotonic() > deadline  # noqa: E731
     live = loggers.ChunkLogger([], population, then=progress) if args.log and sharding.is_writer() else None
 
     def started() -> None:  # the checkpoint, if any, is restored and checked: a refused resume writes nothing
@@ -536,23 +546,23 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
             live.loggers = loggers.make_loggers(args.log, run_dir, plan.spec.to_json())
 
     try:
-        with terminated:
+        with terminated:  # a SIGTERM while the results are written lets them finish
             result = driver.run_population(
                 config, population, progress_fn=live or progress, checkpoint_dir=run_dir,
                 checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
-                stop_fn=lambda: terminated.asked or (deadline is not None and time.monotonic() > deadline),
+                stop_fn=lambda: terminated.asked or past_deadline(),
                 started_fn=started,
             )
-        if progress:
-            progress.close()
-        if not sharding.is_writer():
-            return 0
-        markdown = write_run_results(run_dir, plan.spec, population, result)
+            if progress:
+                progress.close()
+            if not sharding.is_writer():
+                return 0
+            markdown = write_run_results(run_dir, plan.spec, population, result)
     except KeyboardInterrupt:  # the checkpoint stays until every result is written, so --resume always works
         if progress:
             progress.close()  # end the bar's line before the message
         saved = driver.describe_checkpoint(run_dir) or "no chunk finished yet"
-        why = "stopped by SIGTERM" if terminated.asked else "interrupted"
+        why = "stopped by SIGTERM" if terminated.asked else "stopped at --time-limit" if past_deadline() else "interrupted"
         print(f"{why} ({saved}); continue with: python -m ddpg_jax.run --resume {run_dir}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory

@@ -134,6 +134,15 @@ def test_bad_config_file(tmp_path, capsys, text, expected):
     assert not out.exists()
 
 
+def test_bad_input_without_out_creates_no_default_directory(tmp_path, capsys, monkeypatch):
+    config = write_config(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    for extra, expected in [(["--set", "reward_scale=1e39"], "overflows float32"), (["--memory-limit", "1KiB"], "one member needs"),
+                            (["--seeds", "0"], "seeds must be a positive integer")]:
+        fails([config, *extra], capsys, expected)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.py"]  # no runs/
+
+
 def test_missing_or_unreadable_config_file(tmp_path, capsys):
     fails([tmp_path / "nope.py", "--out", tmp_path / "out"], capsys, "does not exist")
     fails([tmp_path, "--out", tmp_path / "out"], capsys, "is a directory")
@@ -371,6 +380,15 @@ def test_run_directory_layout(finished_run):
     params = checkpoint.load_params(finished_run)
     assert set(params) == {"actor", "critic", "target_actor", "target_critic", "best_actor"}
     assert all(leaf.shape[0] == 8 for leaf in jax.tree.leaves(params))
+
+
+@pytest.mark.slow
+def test_every_file_of_a_run_has_one_mode_and_its_json_is_standard(finished_run):
+    modes = {str(p.relative_to(finished_run)): oct(p.stat().st_mode & 0o777) for p in finished_run.rglob("*") if p.is_file()}
+    assert len(set(modes.values())) == 1, modes  # config.json and timings.json were 0600 and the tables 0644
+    for name in ("config.json", "timings.json"):
+        json.loads((finished_run / name).read_text(), parse_constant=lambda token, name=name: pytest.fail(f"{name} holds {token}"))
+    assert (finished_run / ".lock").read_text().startswith("process ")  # the lock, free now, names its last holder
 
 
 @pytest.mark.slow
