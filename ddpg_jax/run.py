@@ -608,8 +608,8 @@ class _StopOnSigterm:
         return self
 
     def __exit__(self, *exc):
-        if self.enabled:
-            signal.signal(signal.SIGTERM, self._previous)
+        if self.enabled:  # None: the previous handler was not set from Python; the default is the best guess
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if self._previous is None else self._previous)
 
 
 def divergence_warning(divergence: Mapping[str, Any], population: Population, most: int = 4) -> str | None:
