@@ -18,7 +18,7 @@ reports per member (``tests/test_memory.py`` checks that it never falls below it
 
 The budget is the device's free memory (``memory_stats``) with 10% headroom, or on the
 CPU half the available host memory (cgroup limits included; a checkpoint copies the
-state once more). ``--memory-limit`` overrides it, e.g. to plan for a smaller device.
+state once more), shared by all CPU devices. ``--memory-limit`` overrides it, e.g. to plan for a smaller device.
 :func:`plan` then picks the members per slice: the whole population if it fits, else
 as many as fit, a multiple of the device count.
 """
@@ -139,7 +139,9 @@ def device_budget(devices=None, limit: int | None = None) -> Budget | None:
     available = host_available_memory()
     if available is None:
         return None
-    return Budget(int(CPU_FRACTION * available), f"{CPU_FRACTION:.0%} of the {format_bytes(available)} of host memory available")
+    shared = f", shared by {len(devices)} devices" if len(devices) > 1 else ""  # CPU devices all use the host's memory
+    return Budget(int(CPU_FRACTION * available / len(devices)),
+                  f"{CPU_FRACTION:.0%} of the {format_bytes(available)} of host memory available{shared}")
 
 
 def host_available_memory() -> int | None:

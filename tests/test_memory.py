@@ -93,3 +93,5 @@ def test_sizes_and_budgets():
     assert memory.device_budget(limit=123456) == memory.Budget(123456, "--memory-limit 120.6 KiB")
     measured = memory.device_budget()  # the CPU: half of the host's available memory
     assert measured is None or 0 < measured.per_device < memory.host_available_memory()
+    four = memory.device_budget(jax.devices() * 4)  # CPU devices share the host's memory
+    assert measured is None or four.per_device == pytest.approx(measured.per_device / 4, rel=0.05) and "shared by 4" in four.source
