@@ -5,7 +5,8 @@ ends. :func:`run_population` instead calls ``trainer.chunk`` once per ``eval_eve
 environment steps, and between two calls (never inside one) it
 
 1. moves the chunk's metrics to the host and keeps the compact records: one row per
-   finished training episode, per evaluation episode, and per member's chunk losses;
+   finished training episode, per evaluation episode, per member's chunk losses, and
+   per member that diverged (its first non-finite loss or parameters, found in JAX);
 2. every ``checkpoint_every`` chunks, writes the whole ``TrainState`` and those records
    atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly;
 3. calls ``progress_fn(step, metrics)`` (the Brax contract).
