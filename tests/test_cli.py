@@ -35,6 +35,11 @@ name = "tiny"
 """
 
 
+# TINY's 4 members in one slice, swept over reward_scale (%s: the second value).
+REWARD_SCALES = TINY.replace("members_per_chunk=3)", ")").replace(
+    'sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}', "sweep = {'reward_scale': [1.0, %s]}")
+
+
 def write_config(directory: Path, text: str = TINY, name: str = "cfg.py") -> Path:
     path = directory / name
     path.write_text(textwrap.dedent(text))
@@ -270,17 +275,9 @@ def test_claims_are_exclusive_and_default_names_unique(tmp_path):
     assert rundir.claim(taken, force=True)[0] == taken and [p.name for p in taken.iterdir()] == [".lock"]
 
 
-SMALL = """\
-from ddpg_jax import Config
-config = Config(total_steps=400, eval_every=200, hidden_sizes=(8,), batch_size=16, buffer_size=400, learning_starts=32,
-                max_episode_steps=100, eval_episodes=1)
-name = "small"
-"""
-
-
 @pytest.mark.slow
 def test_runs_launched_together_without_out_get_one_directory_each(tmp_path):
-    config = write_config(tmp_path, SMALL)
+    config = write_config(tmp_path, REWARD_SCALES % "2.0")  # the program of the divergence test below: one compile for both
     env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
     taus = ["0.01", "0.02", "0.03"]
     procs = [subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(config), "--set", f"tau={tau}", "--quiet"],
@@ -499,10 +496,6 @@ def test_force_replaces_a_run_and_a_corrupt_checkpoint_is_an_error(tmp_path, cap
     capsys.readouterr()
     fails(["--resume", out], capsys, "checkpoint")
     assert (out / checkpoint.CHECKPOINT_FILE).read_bytes().startswith(b"PK\x03\x04 not")  # left for the user to inspect
-
-
-REWARD_SCALES = TINY.replace("members_per_chunk=3)", ")").replace(
-    'sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}', "sweep = {'reward_scale': [1.0, %s]}")
 
 
 @pytest.mark.slow
