@@ -132,15 +132,16 @@ def device_budget(devices=None, limit: int | None = None) -> Budget | None:
     devices = jax.devices() if devices is None else list(devices)
     if limit is not None:
         return Budget(limit, f"--memory-limit {format_bytes(limit)}")
-    stats = [d.memory_stats() for d in devices]
+    local = [d for d in devices if d.process_index == jax.process_index()] or devices  # another host's cannot be asked
+    stats = [d.memory_stats() for d in local]
     if all(s and s.get("bytes_limit") for s in stats):
         free = min(s["bytes_limit"] - s.get("bytes_in_use", 0) for s in stats)
         return Budget(int(HEADROOM * free), f"{HEADROOM:.0%} of the {format_bytes(free)} free on {devices[0].device_kind}")
     available = host_available_memory()
     if available is None:
         return None
-    shared = f", shared by {len(devices)} devices" if len(devices) > 1 else ""  # CPU devices all use the host's memory
-    return Budget(int(CPU_FRACTION * available / len(devices)),
+    shared = f", shared by {len(local)} devices" if len(local) > 1 else ""  # CPU devices all use the host's memory
+    return Budget(int(CPU_FRACTION * available / len(local)),
                   f"{CPU_FRACTION:.0%} of the {format_bytes(available)} of host memory available{shared}")
 
 
