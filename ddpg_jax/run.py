@@ -6,7 +6,7 @@ over a static field, a population that cannot fit the device even one member at 
 time, an existing run directory, an ``--out`` that is not a place for a new one or a
 bad ``--resume`` prints one ``error: ...`` line on stderr and exits with status 2,
 leaving no directory behind. The run directory is then claimed atomically and locked
-while this process writes it (:mod:`ddpg_jax.rundir`); the population is sliced to fit
+while this process writes it (:mod:`ddpg_jax.run_dir`); the population is sliced to fit
 the device (:mod:`ddpg_jax.memory`). Ctrl-C stops a run at its last checkpoint, SIGTERM
 and ``--time-limit`` at the next chunk boundary with a checkpoint; both exit with
 status 130, and ``--resume RUN_DIR`` continues the run with the same results as an
@@ -37,10 +37,10 @@ from typing import Any, Mapping, Sequence, TextIO
 
 import numpy as np
 
-from ddpg_jax import checkpoint, driver, loggers, memory, outputs, rundir, sharding
+from ddpg_jax import checkpoint, driver, loggers, memory, outputs, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
-from ddpg_jax.run_dir import RunSpec, UsageError, read_run_dir
+from ddpg_jax.run_dir import RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
@@ -181,26 +181,17 @@ def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None
 
 
 # --------------------------------------------------------------------------- run directories
-def check_out_dir(run_dir: Path, force: bool) -> None:
-    """An existing directory may only be replaced with --force, and only if it is a run (see :mod:`ddpg_jax.rundir`)."""
-    try:
-        rundir.check_out_dir(run_dir, force)
-    except rundir.RunDirError as e:
-        raise UsageError(str(e)) from None
+def claim_run_dir(plan: "_Plan", force: bool) -> RunLock | None:
+    """Create (a new run) or take (a resume) the run directory and lock it: the first write of a run.
 
-
-def claim_run_dir(plan: "_Plan", force: bool) -> rundir.RunLock | None:
-    """Create (a new run) or take (a resume) the run directory and lock it: the first write of a run."""
+    A directory that cannot be used as asked raises :class:`~ddpg_jax.run_dir.RunDirError`, a usage error."""
     if not sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
-        plan.run_dir = plan.run_dir or rundir.default_run_dir(plan.spec.name)
+        plan.run_dir = plan.run_dir or default_run_dir(plan.spec.name)
         return None
-    try:
-        if plan.resuming:
-            return rundir.lock(plan.run_dir)
-        plan.run_dir, held = rundir.claim(plan.run_dir, force, plan.spec.name)
-        return held
-    except rundir.RunDirError as e:
-        raise UsageError(str(e)) from None
+    if plan.resuming:
+        return lock(plan.run_dir)
+    plan.run_dir, held = claim(plan.run_dir, force, plan.spec.name)
+    return held
 
 
 def _population(spec: RunSpec) -> Population:

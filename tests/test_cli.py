@@ -17,7 +17,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, driver, memory, outputs, run, rundir
+from ddpg_jax import checkpoint, driver, memory, outputs, run
+from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.config import FIELDS
 from ddpg_jax.train import make_train
 
@@ -228,7 +229,7 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
     config = write_config(tmp_path)
     running = fake_run_dir(tmp_path / "running", checkpointed=True)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from ddpg_jax import rundir; lock = rundir.lock(sys.argv[1]); "
+        [sys.executable, "-c", "import sys, time; from ddpg_jax.run_dir import lock; held = lock(sys.argv[1]); "
                                "print('locked', flush=True); time.sleep(120)", str(running)],
         stdout=subprocess.PIPE, text=True)
     try:
@@ -240,7 +241,7 @@ def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
     finally:
         holder.kill()
         holder.wait()
-    with rundir.lock(running):  # the lock went with the killed process; this one is free again
+    with lock(running):  # the lock went with the killed process; this one is free again
         fails(["--resume", running], capsys, f"is in use by process {os.getpid()} on ")
 
 
@@ -253,7 +254,7 @@ def test_a_refused_resume_writes_nothing(tmp_path, capsys):
     meta = {**driver.run_fingerprint(spec.config, population, 3), "seeds": [9] * population.size,
             "slice": 0, "chunks_done": 1, "num_slices": 3, "num_chunks": 3, "saved_at": "earlier"}
     checkpoint.save_checkpoint(run_dir, {}, meta)
-    rundir.lock(run_dir).release()  # a run directory of this version has its lock file already
+    lock(run_dir).release()  # a run directory of this version has its lock file already
     before = snapshot(run_dir)
     fails(["--resume", run_dir, "--quiet"], capsys, "belongs to another run (seeds differ)")
     after = snapshot(run_dir)
@@ -263,16 +264,16 @@ def test_a_refused_resume_writes_nothing(tmp_path, capsys):
 
 
 def test_claims_are_exclusive_and_default_names_unique(tmp_path):
-    claimed = [rundir.claim(None, name="same", root=tmp_path / "runs") for _ in range(20)]
+    claimed = [claim(None, name="same", root=tmp_path / "runs") for _ in range(20)]
     assert len({d for d, _ in claimed}) == 20 and all(d.name.startswith("same-") for d, _ in claimed)
     for _, held in claimed:
         held.release()
     taken = tmp_path / "taken"
     taken.mkdir()
     (taken / "config.json").write_text("{}")
-    with pytest.raises(rundir.RunDirError, match="already exists"):
-        rundir.claim(taken)
-    assert rundir.claim(taken, force=True)[0] == taken and [p.name for p in taken.iterdir()] == [".lock"]
+    with pytest.raises(RunDirError, match="already exists"):
+        claim(taken)
+    assert claim(taken, force=True)[0] == taken and [p.name for p in taken.iterdir()] == [".lock"]
 
 
 @pytest.mark.slow
