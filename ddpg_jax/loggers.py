@@ -33,6 +33,7 @@ from ddpg_jax.outputs import bootstrap_mean_ci
 from ddpg_jax.population import Population
 
 BACKENDS = {"tensorboard": "tensorboardX", "wandb": "wandb"}  # --log choice -> the module it needs
+RUN_DIR_ENTRIES = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> what it writes in RUN_DIR (W&B names its own)
 
 
 def missing_backend(name: str) -> str | None:
@@ -85,7 +86,7 @@ class TensorBoardLogger:
         from tensorboardX import SummaryWriter
         from tensorboardX.summary import hparams
 
-        self.writer = SummaryWriter(str(Path(run_dir) / "tensorboard"))
+        self.writer = SummaryWriter(str(Path(run_dir) / RUN_DIR_ENTRIES["tensorboard"]))
         for summary in hparams(hyperparameters(spec), {"eval/return/mean": math.nan}):
             self.writer.file_writer.add_summary(summary)
         self.writer.add_text("config", "```json\n" + json.dumps(spec, indent=1) + "\n```")

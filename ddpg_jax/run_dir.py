@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
-from ddpg_jax import outputs
+from ddpg_jax import loggers, outputs
 from ddpg_jax.config import Config
 from ddpg_jax.population import Population, make_population
 
@@ -53,6 +53,7 @@ RUN_ENTRIES = tuple(re.compile(p) for p in (
     r"learning_curves\.png", r"heatmap\.png", r"params", r"params\.orbax-checkpoint-tmp-\d+", r"checkpoint\.npz",
     r"\.lock", r"\..+\.tmp",  # the lock, and the temporaries of interrupted atomic writes
     r"gymnasium_eval(_\w+)?\.csv", r"gymnasium_summary(_\w+)?\.md", r"member_\d+\.(gif|mp4)",
+    *(re.escape(name) for name in loggers.RUN_DIR_ENTRIES.values()),  # --log tensorboard / wandb: their directories
 ))
 
 
