@@ -18,8 +18,8 @@ import pandas as pd
 import pytest
 
 from ddpg_jax import checkpoint, driver, memory, outputs, run
-from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.config import FIELDS
+from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
 
 # See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
@@ -525,6 +525,25 @@ def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_pa
         a, b = (pd.read_csv(d / name) for d in (absurd, sane))
         pd.testing.assert_frame_equal(a[a.member < 2].reset_index(drop=True), b[b.member < 2].reset_index(drop=True), check_exact=True)
     jax.tree.map(lambda x, y: np.testing.assert_array_equal(x[:2], y[:2]), checkpoint.load_params(absurd), checkpoint.load_params(sane))
+
+
+@pytest.mark.slow
+def test_a_td3_run_reports_only_its_diverging_members(tmp_path, capsys):
+    """TD3 through the command line: its actor loss between delayed actor updates is a placeholder, not divergence.
+
+    reward_scale=1e30 overflows both critics' loss at the first update: those members diverge
+    there; the others train on, and the summary's metric columns are TD3's."""
+    out = tmp_path / "td3"
+    argv = [str(write_config(tmp_path, REWARD_SCALES % "1e30")), "--set", "algorithm=td3", "--out", str(out), "--quiet"]
+    assert run.main(argv) == run.EXIT_DIVERGED
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("warning: 2 of 4 members diverged")
+    divergence = pd.read_csv(out / "divergence.csv")
+    assert divergence["member"].tolist() == [2, 3] and divergence["step"].tolist() == [128, 128]
+    summary = pd.read_csv(out / "summary.csv")
+    assert summary["diverged"].tolist() == [0, 2] and summary["seeds_in_mean"].tolist() == [2, 0]
+    assert np.isfinite(summary.loc[0, ["final_critic_loss", "final_actor_loss", "final_q_mean"]].to_numpy(float)).all()
+    assert json.loads((out / "config.json").read_text())["memory_plan"]["slices"] == 1
+    assert {"critics", "target_critics", "best_actor"} <= set(checkpoint.load_params(out))
 
 
 def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
