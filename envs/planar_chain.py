@@ -30,10 +30,11 @@ What is computed, each as MuJoCo's computation chapter and engine sources define
   acceleration ``aref = -B J qvel - K imp pos`` from ``solref`` and regulariser
   ``R = (1 - imp) / imp * dof_invweight0``. MuJoCo's solvers minimise the convex
   ``1/2 |qacc - qacc_smooth|_M^2 + sum_i 1/2 D_i min(J_i qacc - aref_i, 0)^2``,
-  ``D = 1/R``. Each active set ``S`` has its minimiser in closed form
-  (``(J M^-1 J^T + R)_SS f_S = (aref - J qacc_smooth)_S``); the true optimum is the
-  candidate of least cost, so trying every subset of the (at most a few) violated
-  limits solves the problem exactly, where Newton's method converges to it;
+  ``D = 1/R``, whose dual over the forces is ``min_{f >= 0} 1/2 f^T (A + R) f + r^T f``
+  (``A = J M^-1 J^T``, ``r = J qacc_smooth - aref``). Each subset ``S`` of the violated rows
+  gives ``(A + R)_SS f_S = -r_S`` in closed form; the optimum is the feasible one of least
+  dual value, so trying every subset of the (at most a few) violated limits solves the
+  problem exactly, where Newton's method converges to it;
 * **RK4** (``mj_RungeKutta`` in ``engine_forward.c``): the same tableau, stage states and
   final ``mj_advance``, with the limits re-instantiated at every stage.
 
@@ -527,12 +528,15 @@ def limit_rows(chain: PlanarChain, qpos: Sequence):
 
 
 def _solve_limits(chain: PlanarChain, factors, qpos, qvel, qacc_smooth):
-    """The constrained ``qacc``: the least-cost candidate over the active sets of the limits.
+    """The constrained ``qacc``: MuJoCo's constraint problem solved exactly over its active sets.
 
-    With forces ``f`` on the rows, ``qacc = qacc_smooth + M^-1 J^T f`` and the primal cost is
-    ``1/2 f^T A f + sum_rows 1/2 D min(jar, 0)^2`` (``A = J M^-1 J^T``, ``jar = J qacc - aref``).
-    Subset ``S`` of the violated rows gives the minimiser of the quadratic in which exactly
-    ``S`` pushes; the problem is strictly convex, so the least true cost picks its optimum.
+    With forces ``f`` on the rows, ``qacc = qacc_smooth + M^-1 J^T f`` and ``J qacc - aref =
+    r + A f`` (``A = J M^-1 J^T``, ``r = J qacc_smooth - aref``). The primal problem that
+    MuJoCo's Newton solver minimises has the dual ``min_{f >= 0} 1/2 f^T (A + R) f + r^T f``
+    over the violated rows (the problem its PGS solver works on), strictly convex since
+    ``R > 0``. Each subset ``S`` of the rows has the candidate ``(A + R)_SS f_S = -r_S``, of
+    dual value ``1/2 r_S^T f_S``; the optimum is the feasible candidate (``f_S >= 0`` on
+    violated rows) of least value.
     """
     nv, limits = chain.nq, chain.limits
     rows = limit_rows(chain, qpos)
@@ -541,35 +545,26 @@ def _solve_limits(chain: PlanarChain, factors, qpos, qvel, qacc_smooth):
     inv_cols = [_ldl_solve(factors, [1.0 if i == lim.dof else 0.0 for i in range(nv)]) for lim in limits]  # M^-1 e_dof
     L = len(limits)
     A = [[sign[i] * sign[j] * inv_cols[j][limits[i].dof] for j in range(L)] for i in range(L)]
-    a_smooth, aref, R = [], [], []
+    r, R = [], []
     for lim, (_, s, dist) in zip(limits, rows):
         imp = _impedance(lim.solimp, dist, lim.margin)
-        a_smooth.append(s * qacc_smooth[lim.dof])
-        aref.append(-lim.damping * (s * qvel[lim.dof]) - lim.stiffness * imp * (dist - lim.margin))
+        aref = -lim.damping * (s * qvel[lim.dof]) - lim.stiffness * imp * (dist - lim.margin)
+        r.append(s * qacc_smooth[lim.dof] - aref)
         R.append(jnp.maximum(MINVAL, (1 - imp) * lim.diag_approx / imp))
-    D = [1 / r for r in R]
 
-    def cost_of(force):
-        cost = 0.0
-        for i in range(L):
-            jar = a_smooth[i] - aref[i] + _sum(A[i][j] * force[j] for j in range(L) if not _is_zero(force[j]))
-            cost = cost + 0.5 * force[i] * _sum(A[i][j] * force[j] for j in range(L)) if not _is_zero(force[i]) else cost
-            cost = cost + jnp.where(active[i], 0.5 * D[i] * jnp.square(jnp.minimum(jar, 0.0)), 0.0)
-        return cost
-
-    best_force = [0.0] * L  # the empty set: no limit pushes
-    best_cost = cost_of(best_force)
+    best_force, best_value = [0.0] * L, 0.0  # the empty set: no limit pushes
     for size in range(1, L + 1):
         for subset in itertools.combinations(range(L), size):
             system = [[A[i][j] + (R[i] if i == j else 0.0) for j in subset] for i in subset]
+            f_sub = _ldl_solve(_ldl(system), [-r[i] for i in subset])
+            value = 0.5 * _sum(r[i] * f for i, f in zip(subset, f_sub))
+            better = value < best_value
+            for i, f in zip(subset, f_sub):
+                better = better & active[i] & (f >= 0)
             force = [0.0] * L
-            for i, f in zip(subset, _ldl_solve(_ldl(system), [aref[i] - a_smooth[i] for i in subset])):
+            for i, f in zip(subset, f_sub):
                 force[i] = f
-            cost = cost_of(force)
-            better = cost < best_cost
-            for i in subset:
-                better = better & active[i]
-            best_cost = jnp.where(better, cost, best_cost)
+            best_value = jnp.where(better, value, best_value)
             best_force = [f if _is_zero(f) and _is_zero(g) else jnp.where(better, f, g) for f, g in zip(force, best_force)]
 
     qacc = list(qacc_smooth)
