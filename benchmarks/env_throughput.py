@@ -1,7 +1,8 @@
 """Environment steps per second as the batch of environments grows.
 
-Ours (MountainCarContinuous, MJX Swimmer) next to gymnax's MountainCar and Gymnasium's
+Ours (MountainCarContinuous, the closed-form Swimmer) next to gymnax's MountainCar and Gymnasium's
 Python MountainCarContinuous-v0 (a loop over environments, one step at a time).
+``benchmarks/swimmer_physics.py`` compares the Swimmer's engines with Gymnasium's Swimmer.
 
     python benchmarks/env_throughput.py [--batches 1,16,256,4096,16384] [--steps 1000]
 """
@@ -88,7 +89,7 @@ def main(argv=None):
             "Gymnasium (Python loop)": gym_rate,
         }
         if swimmer is not None:
-            row["ours Swimmer (MJX)"] = jax_env_rate(*swimmer, b, args.swimmer_steps)
+            row["ours Swimmer (closed form)"] = jax_env_rate(*swimmer, b, args.swimmer_steps)
         rows.append(row)
         print(f"# done {b} envs", flush=True)
     print_table(rows)
