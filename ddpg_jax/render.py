@@ -67,7 +67,7 @@ def default_gl_backend() -> str | None:
     NVIDIA device exists); None when neither does.
 
     Probing matters: with ``MUJOCO_GL=egl`` and no libEGL, ``import mujoco`` itself fails,
-    and with it the MJX Swimmer, rendering or not (GPU machines without a GL stack).
+    and with it the Swimmer (either physics), rendering or not (GPU machines without a GL stack).
     """
     if "MUJOCO_GL" in os.environ:
         return os.environ["MUJOCO_GL"]
