@@ -362,8 +362,9 @@ def run_population(
         members, monotonic across slices) and ``metrics`` holds ``env_steps`` (per
         member, in the current slice), ``env_steps_total``, ``agent_steps``,
         ``agent_steps_total``, ``agent_steps_start`` (done before this call: a resume),
-        ``slice``, ``num_slices``, ``members``, ``diverged`` (members of the whole run
-        whose losses or parameters became non-finite so far) and ``members_total``, the
+        ``slice``, ``num_slices``, ``members``, ``diverged`` (how many members of the whole
+        run had losses or parameters become non-finite so far; ``diverged_members``, which)
+        and ``members_total``, the
         slice's ``eval/episode_return``, ``train/episode_return`` (both without diverged
         members), ``train/episodes``,
         ``losses/*`` and ``time/chunk_seconds``, ``time/env_steps_per_second``,
@@ -455,7 +456,7 @@ def run_population(
                     "env_steps": done * config.eval_every, "env_steps_total": config.total_steps,
                     "agent_steps": agent_steps, **steps,
                     "slice": slice_index, "num_slices": len(slices), "members": n_real,
-                    "diverged": len(diverged), "members_total": population.size,
+                    "diverged": len(diverged), "diverged_members": sorted(diverged), "members_total": population.size,
                     **chunk_summary(rows, diverged), "records": rows,
                     "time/chunk_seconds": seconds,
                     "time/env_steps_per_second": config.eval_every / seconds,

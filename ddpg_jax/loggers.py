@@ -11,8 +11,10 @@ environment step per member:
 * per member ``k``: ``eval/return/member_k`` (the mean over its evaluation episodes) and,
   for each of the algorithm's metrics, ``losses/<metric>/member_k``;
 * per combination ``c``: ``<name>/combination_c/mean``, ``.../ci95_low`` and
-  ``.../ci95_high``, the mean over its seeds and its 95% bootstrap CI (as in the summary;
-  with ``members_per_chunk``, over the seeds in the chunk's slice).
+  ``.../ci95_high``, the mean over its seeds and its 95% bootstrap CI (as in the summary:
+  a seed that diverged is left out from the chunk it diverged in on, and
+  ``<name>/combination_c/seeds`` says how many remain; with ``members_per_chunk``, over
+  the seeds in the chunk's slice).
 
 The run's spec (config, sweep, seeds, ...) is the hyperparameters: TensorBoard's
 hparams and a ``config`` text, W&B's run config.
@@ -44,8 +46,14 @@ def missing_backend(name: str) -> str | None:
     return None
 
 
-def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: Population) -> dict[str, float]:
-    """One chunk's evaluations and metrics as scalars, per member and per combination (see the module docstring)."""
+def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: Population,
+                  diverged: frozenset[int] = frozenset()) -> dict[str, float]:
+    """One chunk's evaluations and metrics as scalars, per member and per combination (see the module docstring).
+
+    Members in ``diverged`` (or in the chunk's own ``divergence`` rows) keep their
+    per-member scalars but are left out of the per-combination ones.
+    """
+    diverged = set(diverged) | set(np.asarray(records.get("divergence", {}).get("member", [])).tolist())
     evals, losses = records["evaluations"], records["losses"]
     per_member = {"eval/return": _mean_by_member(evals["member"], evals["return"])}
     for name, values in losses.items():
@@ -56,12 +64,13 @@ def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: P
         for member, value in sorted(by_member.items()):
             scalars[f"{name}/member_{member}"] = float(value)
         for c in sorted({int(population.combination[m]) for m in by_member}):
-            values = np.array([v for m, v in by_member.items() if population.combination[m] == c])
-            if np.isnan(values).all():  # e.g. the losses before learning starts
+            values = np.array([v for m, v in by_member.items() if population.combination[m] == c and m not in diverged])
+            values = values[np.isfinite(values)]
+            if values.size == 0:  # e.g. the losses before learning starts, or every seed diverged
                 continue
             mean, low, high = bootstrap_mean_ci(values)
             scalars.update({f"{name}/combination_{c}/mean": mean, f"{name}/combination_{c}/ci95_low": low,
-                            f"{name}/combination_{c}/ci95_high": high})
+                            f"{name}/combination_{c}/ci95_high": high, f"{name}/combination_{c}/seeds": float(values.size)})
     return scalars
 
 
@@ -128,7 +137,8 @@ class ChunkLogger:
         self.loggers, self.population, self.then = list(loggers), population, then
 
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
-        scalars = chunk_scalars(metrics["records"], self.population)
+        # every member that diverged so far, before this run was resumed too
+        scalars = chunk_scalars(metrics["records"], self.population, frozenset(metrics.get("diverged_members", ())))
         for logger in self.loggers:
             logger.log(metrics["env_steps"], scalars)
         if self.then is not None:

@@ -40,6 +40,25 @@ def test_chunk_scalars_per_member_and_per_combination():
     assert "losses/q_mean/combination_0/mean" not in scalars and np.isnan(scalars["losses/q_mean/member_0"])
 
 
+def test_chunk_scalars_leave_diverged_members_out_of_the_combination_means():
+    """As the summary does: a diverged seed keeps its own scalars but leaves its combination's mean and CI."""
+    population = make_population(Config(), {"tau": [0.01, 0.1]}, seeds=3)  # members 0-2: combination 0, 3-5: 1
+    records = {
+        "evaluations": {"member": np.arange(6), "return": np.array([1.0, 2.0, -1e6, 4.0, 5.0, 6.0], np.float32)},
+        "losses": {"member": np.arange(6), "step": np.full(6, 200), "critic_loss": np.array([1, 2, np.inf, 4, 5, 6.0])},
+        "divergence": {"member": np.array([2]), "step": np.array([150])},  # member 2 diverged in this chunk
+    }
+    scalars = loggers.chunk_scalars(records, population, diverged=frozenset({5}))  # member 5 in an earlier chunk
+    assert scalars["eval/return/member_2"] == -1e6 and scalars["eval/return/member_5"] == 6.0
+    assert scalars["eval/return/combination_0/mean"] == 1.5 and scalars["eval/return/combination_0/seeds"] == 2
+    assert scalars["eval/return/combination_1/mean"] == 4.5 and scalars["eval/return/combination_1/seeds"] == 2
+    assert scalars["losses/critic_loss/combination_0/mean"] == 1.5
+    logged = []
+    chunk_logger = loggers.ChunkLogger([type("L", (), {"log": lambda self, step, s: logged.append(s)})()], population)
+    chunk_logger(600, {"env_steps": 200, "records": records, "diverged_members": [2, 5]})
+    assert logged[0]["eval/return/combination_1/mean"] == 4.5
+
+
 @pytest.fixture(scope="module")
 def logged_run(tmp_path_factory):
     """One CLI run logged to TensorBoard and to an offline W&B run."""
