@@ -73,7 +73,9 @@ class RunResult:
     whose losses or parameters became non-finite, with the step it happened at. ``timings`` are wall-clock seconds of
     this call: ``chunks`` (device work, the first chunk's compile included),
     ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
-    and ``agent_steps_trained`` by this call (less than the run's after a resume).
+    and ``agent_steps_trained`` by this call (less than the run's after a resume); and
+    ``run``, the same summed over every call of the run (:func:`run_timings`: a resumed
+    run's training time is ``timings["run"]["chunks"]``).
     """
 
     episodes: dict
@@ -258,9 +260,11 @@ class _Position:
     chunks_done: int = 0
     state: Any = None
     done_params: list = dataclasses.field(default_factory=list)  # final params of finished slices
+    earlier_calls: list = dataclasses.field(default_factory=list)  # timings of the calls before a resume, to their last checkpoint
 
 
-def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int, n_real: int) -> None:
+def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int, n_real: int,
+          timings: dict) -> None:
     arrays = position.records.to_arrays()
     if position.state is not None:
         # Only the real members: the padding depends on the device count, which may
@@ -277,6 +281,7 @@ def _save(directory, position: _Position, fingerprint: dict, num_slices: int, nu
         "num_slices": num_slices,
         "num_chunks": num_chunks,
         "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "timings": [*position.earlier_calls, timings],  # every call's, this one's up to now
     }
     ckpt.save_checkpoint(directory, arrays, meta)
 
@@ -309,7 +314,7 @@ def _load(directory, fingerprint: dict, state_template, params_template, slices,
     if missing:
         warnings.warn(f"the checkpoint in {directory} predates the metric(s) {', '.join(missing)}: "
                       "they are NaN for the chunks before this resume", ResumeWarning, stacklevel=3)
-    position = _Position(records, slice=meta["slice"], chunks_done=meta["chunks_done"])
+    position = _Position(records, slice=meta["slice"], chunks_done=meta["chunks_done"], earlier_calls=meta.get("timings", []))
     if meta["chunks_done"]:
         state = ckpt.unflatten_tree("state", arrays, state_template, leading=False)
         padded = slices[meta["slice"]][0].size
@@ -317,6 +322,18 @@ def _load(directory, fingerprint: dict, state_template, params_template, slices,
     if meta["slice"]:
         position.done_params = [ckpt.unflatten_tree("params", arrays, params_template, leading=False)]
     return position
+
+
+def run_timings(calls: list[dict]) -> dict:
+    """The whole run's timings from each call's (a run resumed twice has three): sums, and the calls themselves.
+
+    A call's time counts up to its last checkpoint: chunks trained after it were lost
+    with the call and trained again by the next one, which counts them. A checkpoint
+    written before checkpoints kept timings contributes none.
+    """
+    summed = {k: float(sum(c.get(k, 0.0) for c in calls)) for k in ("chunks", "checkpoint", "progress", "total")}
+    return {**summed, "agent_steps_trained": int(sum(c.get("agent_steps_trained", 0) for c in calls)),
+            "first_chunk": [c.get("first_chunk", math.nan) for c in calls], "calls": len(calls)}
 
 
 def _agent_steps_done(slices, position: _Position, config: Config) -> int:
@@ -448,7 +465,8 @@ def run_population(
             due = stop or position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0
             if checkpoint_dir is not None and is_writer() and due:
                 t1 = time.perf_counter()
-                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks, n_real)
+                so_far = {**timings, "total": time.perf_counter() - started, "agent_steps_trained": agent_steps - steps["agent_steps_start"]}
+                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks, n_real, so_far)
                 timings["checkpoint"] += time.perf_counter() - t1
             if progress_fn is not None:
                 t1 = time.perf_counter()
@@ -468,6 +486,7 @@ def run_population(
 
     timings["total"] = time.perf_counter() - started
     timings["agent_steps_trained"] = agent_steps - steps["agent_steps_start"]
+    timings["run"] = run_timings([*position.earlier_calls, {k: v for k, v in timings.items() if k != "run"}])
     records = position.records
     return RunResult(
         episodes=records.table("episodes"),

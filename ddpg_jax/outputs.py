@@ -11,7 +11,8 @@ Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps
     params/             final networks and best-evaluation actor of every member (orbax; see checkpoint.load_params)
-    timings.json        wall-clock seconds of training, compile, checkpoints, progress
+    timings.json        wall-clock seconds of training, compile, checkpoints, progress (of the
+                        last call; "run": summed over every call of a resumed run)
     checkpoint.npz      only while a run is unfinished: its resume point
 
 Every table is *tidy*: one row per observation, with the member's ``member``,

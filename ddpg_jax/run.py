@@ -568,6 +568,9 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         trained = t["agent_steps_trained"]
         print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
               f"first chunk {t['first_chunk']:.1f} s, compilation included)")
+        if t["run"]["calls"] > 1:
+            print(f"the whole run, over {t['run']['calls']} calls: {t['run']['agent_steps_trained']:,} agent-steps "
+                  f"in {t['run']['total']:.1f} s")
     print(f"results in {run_dir}")
     warning = divergence_warning(result.divergence, population)
     if warning:

@@ -23,6 +23,7 @@ command), for a reduced-size report on a machine that cannot afford the full one
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -66,6 +67,29 @@ def status(run_dir: Path) -> str:
     if (run_dir / "config.json").is_file():
         return "interrupted"
     return "new"
+
+
+def training_time(run_dir: Path) -> tuple[float, int, int] | None:
+    """A finished run's training seconds, agent-steps and calls, summed over every call (resumes included)."""
+    path = run_dir / "timings.json"
+    if not path.is_file():
+        return None
+    timings = json.loads(path.read_text())
+    run = timings.get("run", {**timings, "calls": 1})  # a run directory written before runs kept every call's timings
+    return float(run["chunks"]), int(run["agent_steps_trained"]), int(run["calls"])
+
+
+def timing_table(names: list[str], out: Path, codes: dict[str, int]) -> str:
+    """Each experiment's status and training time (device work, compiles included: timings.json's ``run.chunks``), and the total."""
+    lines = ["", "| experiment | status | exit | training time | agent-steps | calls |", "| --- | --- | --- | --- | --- | --- |"]
+    total = 0.0
+    for name in names:
+        timed = training_time(out / name) if status(out / name) == "done" else None
+        cells = [f"{timed[0]:,.0f} s", f"{timed[1]:,}", str(timed[2])] if timed else ["-", "-", "-"]
+        total += timed[0] if timed else 0.0
+        lines.append(f"| {name} | {status(out / name)} | {codes.get(name, '-')} | " + " | ".join(cells) + " |")
+    lines.append(f"| total | | | {total:,.0f} s | | |")
+    return "\n".join(lines)
 
 
 def command(name: str, out: Path, time_limit: float | None = None, overrides: tuple[str, ...] = ()) -> list[str]:
@@ -156,9 +180,7 @@ def main(argv=None) -> int:
         if all(status(args.out / r) == "done" for r in runs):
             subprocess.run([sys.executable, str(HERE / "compare.py"), *[str(args.out / r) for r in runs],
                             "--labels", labels, "--title", title, "--out", str(args.out / f"{figure}.png")])
-    print("\n| experiment | status | exit |\n| --- | --- | --- |")
-    for name in names:
-        print(f"| {name} | {status(args.out / name)} | {codes.get(name, '-')} |")
+    print(timing_table(names, args.out, codes))
     return 0 if all(status(args.out / n) == "done" for n in names) else 1
 
 

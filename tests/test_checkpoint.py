@@ -140,6 +140,10 @@ def assert_resumed_from(result: driver.RunResult, chunks_done: int):
     remaining = range(chunks_done, 3 * CONFIG.num_chunks)
     expected = sum(real_members[i // CONFIG.num_chunks] * CONFIG.eval_every for i in remaining)
     assert result.timings["agent_steps_trained"] == expected
+    # ... and the run's timings add the interrupted call's, up to its checkpoint: every agent-step once
+    run = result.timings["run"]
+    assert run["calls"] == 2 and run["agent_steps_trained"] == sum(real_members) * CONFIG.total_steps
+    assert len(run["first_chunk"]) == 2 and run["chunks"] > result.timings["chunks"] > 0
 
 
 def assert_same_results(a: driver.RunResult, b: driver.RunResult):

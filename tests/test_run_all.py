@@ -83,6 +83,25 @@ def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
     before = (out / "a" / "summary.csv").stat().st_mtime_ns
     assert run_all.main(["--out", str(out), "--episodes", "1"]) == 0
     assert (out / "a" / "summary.csv").stat().st_mtime_ns == before
+    # each run's training time and the total, from timings.json
+    seconds = {n: json.loads((out / n / "timings.json").read_text())["run"]["chunks"] for n in ("a", "b")}
+    table = run_all.timing_table(["a", "b"], out, {})
+    assert f"| a | done | - | {seconds['a']:,.0f} s | 1,200 | 1 |" in table
+    assert f"| total | | | {seconds['a'] + seconds['b']:,.0f} s | | |" in table
+
+
+def test_the_timing_table_counts_every_call_of_a_resumed_run(tmp_path):
+    """A run stopped by --time-limit and resumed twice: its training time is the three calls' together."""
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "summary.csv").write_text("")
+    calls = [{"chunks": 100.0, "agent_steps_trained": 10}, {"chunks": 200.0, "agent_steps_trained": 20},
+             {"chunks": 50.0, "agent_steps_trained": 5}]
+    from ddpg_jax.driver import run_timings
+
+    (tmp_path / "x" / "timings.json").write_text(json.dumps({**calls[-1], "run": run_timings(calls)}))
+    assert run_all.training_time(tmp_path / "x") == (350.0, 35, 3)
+    assert "| x | done | 0 | 350 s | 35 | 3 |" in run_all.timing_table(["x", "y"], tmp_path, {"x": 0})
+    assert "| y | new | - | - | - | - |" in run_all.timing_table(["x", "y"], tmp_path, {"x": 0})
 
 
 def test_a_finished_run_is_handed_on_before_the_next_one_trains(tmp_path, monkeypatch):
