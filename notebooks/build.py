@@ -167,8 +167,10 @@ display(pd.DataFrame(rows))'''
 def swimmer():
     return [
         new_markdown_cell(
-            "# The MJX Swimmer: training, Gymnasium evaluation, and the gait\n\n"
-            "Gymnasium's `Swimmer-v5` on MuJoCo MJX (same XML, RK4, fluid forces, frame skip 4). "
+            "# The Swimmer: training, Gymnasium evaluation, and the gait\n\n"
+            "Gymnasium's `Swimmer-v5` (same XML, RK4, fluid forces, joint limits, frame skip 4), stepped by "
+            "`envs/planar_chain.py`: the chain's physics in closed form, within 1e-14 of C MuJoCo per step "
+            "(`envs.make(\"Swimmer-v5\", physics=\"mjx\")` steps it on MuJoCo MJX instead). "
             "A population trains on the GPU; its actors are then evaluated in Gymnasium's own "
             "CPU `Swimmer-v5`, and one swims for the camera."
         ),
