@@ -6,8 +6,9 @@
 Each report dir holds run directories named as in ``experiments/run_all.py`` (they may be
 spread over several dirs, e.g. one per machine call), each evaluated on Gymnasium
 (``gymnasium_eval.csv``, from ``python -m ddpg_jax.evaluate``). For every claim the table
-gives the effect size with a 95% percentile-bootstrap CI over seeds (the seeds of the two
-arms resampled independently), each arm's seed count and fraction of seeds solved on
+gives the effect size (a difference of the arms' means over seeds) with Welch's 95% t
+interval (a percentile bootstrap undercovers at 4 seeds an arm; one-arm claims use the
+summary's bootstrap CI), each arm's seed count and fraction of seeds solved on
 Gymnasium, and a verdict:
 
 * a claim that one arm does better: **confirmed** if the CI of the difference lies above 0,
@@ -228,6 +229,8 @@ def draw(dirs: list[Path], figure: str, path: Path, label: str, window: int = 10
         if run is None:
             continue
         c = episode_curves(run, **swept)
+        if c.shape[0] == 0:  # a run that swept other values (e.g. two of Fig. 10's six arms)
+            continue
         keep = np.sum(~np.isnan(c), 0) == c.shape[0]  # episodes every seed reached
         c = moving_average(c[:, keep], window)
         mean, low, high = outputs.bootstrap_mean_ci(c)

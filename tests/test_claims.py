@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
@@ -71,6 +72,17 @@ def test_figures_have_the_reports_axes(tmp_path):
     path = claims.draw([tmp_path], "fig12", tmp_path / "fig12.png", "test")
     assert path.stat().st_size > 10_000
     assert claims.draw([tmp_path], "fig7", tmp_path / "fig7.png", "test") is None  # its runs are missing
+    # a Fig. 10 run that swept two of the figure's six arms: those two are drawn, the rest left out
+    fake_run(tmp_path / "fig10_swimmer_theta_sigma", {0.25: np.full(3, 20.0), 0.15: np.full(3, 40.0)}, swept="ou_theta")
+    frame = pd.read_csv(tmp_path / "fig10_swimmer_theta_sigma" / "episodes.csv")
+    frame["ou_max_sigma"] = np.where(frame["ou_theta"] == 0.25, 0.3, 0.9)
+    frame.to_csv(tmp_path / "fig10_swimmer_theta_sigma" / "episodes.csv", index=False)
+    drawn = []
+    real_plot = plt.Axes.plot
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(plt.Axes, "plot", lambda self, *a, **k: drawn.append(k["label"]) or real_plot(self, *a, **k))
+        assert claims.draw([tmp_path], "fig10", tmp_path / "fig10.png", "test").stat().st_size > 10_000
+    assert drawn == ["theta 0.15 sigma 0.9 (3 seeds)", "theta 0.25 sigma 0.3 (3 seeds)"]
     smoothed = claims.moving_average(np.arange(6.0)[None], 3)
     np.testing.assert_allclose(smoothed[0], [0, 0.5, 1, 2, 3, 4])
 
