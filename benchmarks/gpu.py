@@ -66,7 +66,7 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
     return rows
 
 
-def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3):
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, swimmer: str = "Swimmer-v5"):
     """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
 
     The three programs are built and warmed up first, then timed in turns (``rounds``
@@ -75,10 +75,10 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3):
     rows = []
     for p in populations:
         timers, compile_s = {}, {}
-        for env_name in ("MountainCarContinuous-v0", "Swimmer-v5"):
+        for env_name in ("MountainCarContinuous-v0", swimmer):
             config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
             timers[env_name], compile_s[env_name] = chunk_timer(config, p)
-        env, params = envs.make("Swimmer-v5")
+        env, params = envs.make(swimmer)
         run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
                                      steps=min(chunk_steps, 500))
         keys = iter(jax.random.split(jax.random.key(1), 2 * rounds + 1))
@@ -96,7 +96,7 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3):
         ceiling = p * min(chunk_steps, 500) / median["ceiling"]
         row = {"population": p, "MountainCar agent-steps/s": mc, "Swimmer agent-steps/s": sw, "Swimmer / MountainCar": sw / mc,
                "Swimmer update ceiling": ceiling, "Swimmer / ceiling": sw / ceiling,
-               "compile s (MountainCar, Swimmer)": f"{compile_s['MountainCarContinuous-v0']:.1f}, {compile_s['Swimmer-v5']:.1f}"}
+               "compile s (MountainCar, Swimmer)": f"{compile_s['MountainCarContinuous-v0']:.1f}, {compile_s[swimmer]:.1f}"}
         rows.append(row)
         print(f"# population {p}: {row}", flush=True)
     return rows
@@ -188,6 +188,7 @@ def main(argv=None):
                         required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
+    parser.add_argument("--swimmer", default="Swimmer-v5", help="swimmer_vs_mountaincar: the Swimmer's env id (kernel:Swimmer-v5, mjx:Swimmer-v5)")
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
     parser.add_argument("--rejax-hidden", default="64,256")
     parser.add_argument("--json", help="also write the rows to this file")
@@ -211,7 +212,7 @@ def main(argv=None):
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
     elif args.part == "swimmer_vs_mountaincar":
-        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps)
+        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps, swimmer=args.swimmer)
     elif args.part == "physics":
         rows = physics_rows(pops, args.chunk_steps)
     else:  # scaling: one row per device count; on one GPU, one row

@@ -36,15 +36,18 @@ run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt
     echo "# [$name] exit ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$out/$name.txt"
 }
 
-part_physics() {  # the closed-form Swimmer alone: straight-line program, then loops; MJX and Gymnasium beside it
-    run physics 200 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll false,true --steps 1000 \
-        --mjx-batches 1 --mjx-steps 20 --gymnasium-steps 20000
+part_physics() {  # the closed form as one Pallas kernel per env step, at batches 1 and 4096, Gymnasium beside it
+    # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)
+    run physics 150 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel --steps 1000 \
+        --mjx-batches "" --gymnasium-steps 20000
+    run kernels 60 python3 benchmarks/op_profile.py --program physics --unroll kernel --population 1 --steps 200 --executions 2
 }
-part_kernels() {  # kernels per env step of the closed form at batch 1 (MJX: about 2,900)
-    run kernels 60 python3 benchmarks/op_profile.py --program physics --population 1 --steps 200 --executions 2
+part_kernels() {  # kernels per env step of the XLA closed form at batch 1 (MJX: about 2,900)
+    run kernels_xla 120 python3 benchmarks/op_profile.py --program physics --population 1 --steps 20 --executions 2
 }
-part_trainer() {  # a Swimmer agent against a MountainCar agent, Table I networks, with the update ceiling
-    run trainer 240 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --populations 1,1024,4096 --chunk-steps 500
+part_trainer() {  # a Swimmer agent (the kernel) against a MountainCar agent, Table I networks, with the update ceiling
+    run trainer 240 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer kernel:Swimmer-v5 \
+        --populations 1,1024,4096 --chunk-steps 500
 }
 part_profile() {  # the update at populations 1 and 1024: where its time goes
     run profile_update_1 60 python3 benchmarks/op_profile.py --program update --population 1 --steps 200 --executions 2

@@ -8,6 +8,7 @@ ratios say how many Gymnasium envs one call of ours is worth.
 
     python benchmarks/swimmer_physics.py --batches 1,16,256,4096 --steps 1000 --mjx-steps 50
     python benchmarks/swimmer_physics.py --batches 1,4096 --unroll true,false --mjx-batches 1,256
+    python benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,true --mjx-batches ''   # a GPU
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--batches", default="1,16,256,4096")
     parser.add_argument("--steps", type=int, default=1000, help="vectorised steps per timed scan (closed form)")
-    parser.add_argument("--unroll", default="auto", help="closed form: auto, true, false, or a comma list of them")
+    parser.add_argument("--unroll", default="auto",
+                        help="closed form: auto, true, false, kernel (one Pallas kernel; GPU), or a comma list of them")
     parser.add_argument("--mjx-batches", default="1,16,256", help="MJX rows (slow: keep them few); '' for none")
     parser.add_argument("--mjx-steps", type=int, default=50)
     parser.add_argument("--gymnasium-steps", type=int, default=20_000)
@@ -58,7 +60,8 @@ def main(argv=None):
     rows = []
 
     def add(physics: str, unroll, batch: int, steps: int):
-        env, params = envs.make("Swimmer-v5", physics=physics, **({} if unroll is None else {"unroll": unroll}))
+        program = {} if unroll is None else {"kernel": True} if unroll == "kernel" else {"unroll": unroll}
+        env, params = envs.make("Swimmer-v5", physics=physics, **program)
         t = time.perf_counter()
         rate = jax_env_rate(env, params, batch, steps)  # median of 3 after a compiling warm-up
         rows.append({
@@ -68,7 +71,7 @@ def main(argv=None):
         })
         print(f"# {rows[-1]}", flush=True)
 
-    unrolls = [{"auto": None, "true": True, "false": False}[u] for u in args.unroll.split(",")]
+    unrolls = [{"auto": None, "true": True, "false": False, "kernel": "kernel"}[u] for u in args.unroll.split(",")]
     for batch in (int(b) for b in args.batches.split(",")):
         for unroll in unrolls:
             add("closed_form", unroll, batch, args.steps)

@@ -41,6 +41,10 @@ def _swimmer_mjx(**kwargs):
     return _swimmer(physics="mjx", **kwargs)
 
 
+def _swimmer_kernel(**kwargs):
+    return _swimmer(kernel=True, **kwargs)
+
+
 def _gymnax(env_id: str) -> Callable[..., Any]:
     def make_gymnax(**kwargs):
         import gymnax
@@ -58,6 +62,8 @@ REGISTRY: dict[str, EnvSpec] = {
         EnvSpec("Swimmer-v5", _swimmer, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
         # The same Swimmer on MuJoCo MJX instead of the closed form (envs/swimmer.py says which to use).
         EnvSpec("mjx:Swimmer-v5", _swimmer_mjx, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
+        # The closed form as one Pallas kernel per env step, for GPUs (envs.planar_chain.step_kernel).
+        EnvSpec("kernel:Swimmer-v5", _swimmer_kernel, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
         EnvSpec("Pendulum-v1", _gymnax("Pendulum-v1"), gymnasium_id="Pendulum-v1"),
     )
 }

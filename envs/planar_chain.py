@@ -4,8 +4,10 @@ Gymnasium's ``swimmer.xml`` is a planar chain: a root body on a slide x, a slide
 hinge about z, then one hinge about z per further body, with capsules in a viscous fluid
 and two limited motor joints. For such a model everything ``mj_step`` does has a short
 closed form, and this module evaluates it with scalar arithmetic only: no ``jnp.linalg``,
-no small matmuls, no loops in the traced program. XLA fuses a whole env step (frame skip
-x RK4 stages) into a few kernels, where MJX's general pipeline launches thousands.
+no small matmuls. Compiled by XLA (:func:`step`) it is fast on a CPU; on a GPU XLA still
+splits an env step into well over a thousand small kernels (measured: 18 ms per env step
+on an H200, ``benchmarks/RESULTS.md``), so :func:`step_kernel` runs the same scalar code as
+one Pallas kernel per env step instead.
 
 What is computed, each as MuJoCo's computation chapter and engine sources define it
 (file names are ``src/engine/`` of MuJoCo):
@@ -577,6 +579,26 @@ def _solve_limits(chain: PlanarChain, factors, qpos, qvel, qacc_smooth):
 # ------------------------------------------------------------------- integration
 
 
+def mj_step_scalars(chain: PlanarChain, qpos: Sequence, qvel: Sequence, ctrl: Sequence) -> tuple[list, list]:
+    """:func:`mj_step` on sequences of scalars (arrays of one shape), as straight-line code.
+
+    The same stage states and sums as :func:`mj_step`, elementwise; what both the
+    straight-line program and :func:`step_kernel`'s kernel run.
+    """
+    h = chain.timestep
+    v, a = list(qvel), acceleration(chain, qpos, qvel, ctrl)
+    dq, dv = [0.0] * len(v), [0.0] * len(v)
+    for i in range(3):
+        dq = [_add(d, x * RK4_B[i]) for d, x in zip(dq, v)]
+        dv = [_add(d, x * RK4_B[i]) for d, x in zip(dv, a)]
+        v_next = [v0 + (x * RK4_A[i]) * h for v0, x in zip(qvel, a)]
+        q_stage = [q0 + h * (x * RK4_A[i]) for q0, x in zip(qpos, v)]
+        v, a = v_next, acceleration(chain, q_stage, v_next, ctrl)
+    dq = [d + x * RK4_B[3] for d, x in zip(dq, v)]
+    dv = [d + x * RK4_B[3] for d, x in zip(dv, a)]
+    return [q0 + h * d for q0, d in zip(qpos, dq)], [v0 + d * h for v0, d in zip(qvel, dv)]
+
+
 def mj_step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, unroll: bool = True):
     """One ``mj_step`` with the RK4 integrator (``mj_forward`` + ``mj_RungeKutta``).
 
@@ -587,9 +609,12 @@ def mj_step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Arra
     dynamics in the program: fast to compile, and on a CPU, fast to run).
     """
     h = chain.timestep
+    split = lambda x: [x[..., i] for i in range(x.shape[-1])]  # noqa: E731
+    if unroll:
+        q, v = mj_step_scalars(chain, split(qpos), split(qvel), split(ctrl))
+        return jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
 
     def acc(q, v):
-        split = lambda x: [x[..., i] for i in range(x.shape[-1])]  # noqa: E731
         return jnp.stack(acceleration(chain, split(q), split(v), split(ctrl)), axis=-1)
 
     def stage(i, carry):
@@ -600,13 +625,8 @@ def mj_step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Arra
 
     zeros = jnp.zeros_like(qvel)
     carry = (qvel, acc(qpos, qvel), zeros, zeros)
-    if unroll:
-        rk4_a, rk4_b = RK4_A, RK4_B
-        for i in range(3):
-            carry = stage(i, carry)
-    else:
-        rk4_a, rk4_b = jnp.asarray(RK4_A, qvel.dtype), jnp.asarray(RK4_B, qvel.dtype)
-        carry = jax.lax.fori_loop(0, 3, stage, carry)
+    rk4_a, rk4_b = jnp.asarray(RK4_A, qvel.dtype), jnp.asarray(RK4_B, qvel.dtype)
+    carry = jax.lax.fori_loop(0, 3, stage, carry)
     v, a, dq, dv = carry
     dq, dv = dq + v * RK4_B[3], dv + a * RK4_B[3]
     return qpos + h * dq, qvel + dv * h
@@ -623,3 +643,57 @@ def step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, 
             qpos, qvel = mj_step(chain, qpos, qvel, ctrl, unroll=True)
         return qpos, qvel
     return jax.lax.fori_loop(0, n_steps, lambda _, s: mj_step(chain, s[0], s[1], ctrl, unroll=False), (qpos, qvel))
+
+
+KERNEL_BLOCK = 128  # envs per program of step_kernel's grid (a power of two, as Triton wants)
+
+
+def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, n_steps: int = 1,
+                interpret: bool | None = None):
+    """:func:`step` as one Pallas kernel: ``n_steps`` straight-line ``mj_step``s per call.
+
+    On a GPU XLA cuts :func:`step`'s scalar program into well over a thousand small
+    kernels; here the whole of it is one kernel (Triton), each program of its grid taking
+    ``KERNEL_BLOCK`` envs (fewer when fewer are given), each scalar of the code a vector
+    over them. Each dof travels as its own 1-D array, since a Triton block's sides must be
+    powers of two. Under ``vmap`` Pallas adds the mapped axes to the grid: still one kernel.
+    ``interpret`` (default: off a GPU) runs the kernel with Pallas' interpreter, which is
+    how it is tested on a CPU.
+    """
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as pl_triton
+
+    if interpret is None:
+        interpret = jax.default_backend() != "gpu"
+    batch = qpos.shape[:-1]
+    n = math.prod(batch)
+    block = min(KERNEL_BLOCK, 1 << max(n - 1, 0).bit_length())
+    padded = -(-n // block) * block
+    sizes = (qpos.shape[-1], qvel.shape[-1], ctrl.shape[-1])
+
+    def columns(x):  # [..., k] -> k arrays [padded]; the padding envs (all zeros) are dropped after
+        flat = jnp.pad(x.reshape(n, x.shape[-1]).astype(qpos.dtype), ((0, padded - n), (0, 0)))
+        return [flat[:, i] for i in range(x.shape[-1])]
+
+    def kernel(*refs):
+        values = [ref[...] for ref in refs[: sum(sizes)]]
+        q, v, c = values[: sizes[0]], values[sizes[0] : sizes[0] + sizes[1]], values[sizes[0] + sizes[1] :]
+        for _ in range(n_steps):
+            q, v = mj_step_scalars(chain, q, v, c)
+        for ref, x in zip(refs[sum(sizes) :], q + v):
+            ref[...] = x
+
+    spec = pl.BlockSpec((block,), lambda i: (i,))
+    out = pl.pallas_call(
+        kernel,
+        out_shape=[jax.ShapeDtypeStruct((padded,), qpos.dtype)] * (sizes[0] + sizes[1]),
+        grid=(padded // block,),
+        in_specs=[spec] * sum(sizes),
+        out_specs=[spec] * (sizes[0] + sizes[1]),
+        # Triton, not Mosaic GPU: it takes vmapped grids. A warp a 32 envs (one for the
+        # single env of a vmapped per-env call).
+        compiler_params=pl_triton.CompilerParams(num_warps=max(1, min(4, block // 32))),
+        interpret=interpret,
+    )(*columns(qpos), *columns(qvel), *columns(ctrl))
+    unpad = lambda cols: jnp.stack(cols, axis=-1)[:n].reshape(*batch, len(cols))  # noqa: E731
+    return unpad(out[: sizes[0]]), unpad(out[sizes[0] :])

@@ -141,6 +141,9 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
             code (True: the fewest kernels, what a GPU wants) or as loops over one copy of
             the dynamics (False: quick to compile, and the faster on a CPU). ``None``
             picks by JAX's default backend when the step is traced.
+        kernel: closed form only: run the frame skip as one Pallas (Triton) kernel,
+            :func:`envs.planar_chain.step_kernel`, the same arithmetic as the straight-line
+            program; off a GPU it runs in Pallas' interpreter (for tests, slow).
         xml_file: MJCF model; defaults to the vendored Gymnasium ``swimmer.xml``.
         frame_skip: MuJoCo steps per env step (``dt = frame_skip * timestep``).
         forward_reward_weight: weight of the forward velocity in the reward.
@@ -162,14 +165,18 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         exclude_current_positions_from_observation: bool = True,
         physics: str = "closed_form",
         unroll: bool | None = None,
+        kernel: bool = False,
     ):
         super().__init__()
         if int(frame_skip) < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
         if physics not in PHYSICS:
             raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
+        if kernel and physics != "closed_form":
+            raise ValueError(f"kernel=True is a program of the closed form, not of physics={physics!r}")
         self.physics = physics
         self.unroll = unroll
+        self.kernel = bool(kernel)
         self.xml_file = str(xml_file)
         self.frame_skip = int(frame_skip)
         self.forward_reward_weight = float(forward_reward_weight)
@@ -246,7 +253,10 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         self._check_precision()
         action = jnp.asarray(action, data.qpos.dtype).reshape((self.mj_model.nu,))
         xy_before = data.qpos[:2]
-        if self.physics == "closed_form":
+        if self.physics == "closed_form" and self.kernel:
+            qpos, qvel = planar_chain.step_kernel(self.chain, data.qpos, data.qvel, action, self.frame_skip)
+            data = data.replace(qpos=qpos, qvel=qvel)
+        elif self.physics == "closed_form":
             unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll
             qpos, qvel = planar_chain.step(self.chain, data.qpos, data.qvel, action, self.frame_skip, unroll=unroll)
             data = data.replace(qpos=qpos, qvel=qvel)

@@ -430,3 +430,78 @@ def test_swimmer_uses_the_closed_form_by_default():
     assert mjx_env.physics == "mjx" and params.max_steps_in_episode == 50
     assert Config(env="mjx:Swimmer-v5").env == "mjx:Swimmer-v5"
     assert envs.REGISTRY["mjx:Swimmer-v5"].gymnasium_id == envs.REGISTRY["Swimmer-v5"].gymnasium_id == "Swimmer-v5"
+
+
+# ------------------------------------------------------------- the Pallas kernel
+
+
+def test_kernel_is_the_same_physics_as_the_straight_line_program():
+    """``step_kernel`` (one Pallas kernel, here in Pallas' interpreter) runs the straight-line
+    program's arithmetic: one env step from 300 random states, limits included, the same to
+    round-off at batch shapes (), (300,) and (20, 15), and under nested vmap (the trainer's
+    per-env call); and against C MuJoCo."""
+    qpos, qvel, ctrl = random_states(np.random.default_rng(5), 300)
+    chain = planar_chain.chain_from_model(MODEL)
+    q, v, u = (jnp.asarray(x, jnp.float64) for x in (qpos, qvel, ctrl))
+    ref_q, ref_v = jax.jit(lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=True))(q, v, u)
+    kernel = jax.jit(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP))
+    for shape in [(300,), (20, 15)]:
+        got_q, got_v = kernel(q.reshape(*shape, 5), v.reshape(*shape, 5), u.reshape(*shape, 2))
+        assert got_q.shape == (*shape, 5) and got_v.shape == (*shape, 5)
+        np.testing.assert_allclose(got_q.reshape(300, 5), ref_q, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(got_v.reshape(300, 5), ref_v, rtol=0, atol=1e-13)
+    one_q, _ = kernel(q[7], v[7], u[7])
+    np.testing.assert_allclose(one_q, ref_q[7], rtol=0, atol=1e-13)
+    nested = jax.jit(jax.vmap(jax.vmap(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP))))
+    vm_q, vm_v = nested(q.reshape(20, 15, 5), v.reshape(20, 15, 5), u.reshape(20, 15, 2))
+    np.testing.assert_allclose(vm_q.reshape(300, 5), ref_q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(vm_v.reshape(300, 5), ref_v, rtol=0, atol=1e-13)
+
+    limited = 0
+    for i in range(0, 300, 10):  # and it is MuJoCo's env step
+        d = mj_data(CONVERGED, qpos[i], qvel[i])
+        limited += c_env_step(CONVERGED, d, ctrl[i])
+        np.testing.assert_allclose(np.concatenate([vm_q.reshape(300, 5)[i], vm_v.reshape(300, 5)[i]]), state(d),
+                                   rtol=1e-11, atol=1e-11)
+    assert limited >= 10
+
+
+def test_kernel_lowers_to_one_triton_kernel_for_a_gpu():
+    """Without a GPU, lower the float32 program for CUDA: the env step, batched and under
+    nested vmap, is one Triton kernel and nothing else of consequence (the reshapes and
+    pads around it are copies)."""
+    export = pytest.importorskip("jax.export")
+    chain = planar_chain.chain_from_model(MODEL)
+    check = [export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")]
+    with jax.enable_x64(False):
+        programs = {
+            "batched": (lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=False), (4096,)),
+            "nested vmap": (jax.vmap(jax.vmap(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP,
+                                                                                  interpret=False))), (16, 8)),
+        }
+        for name, (fn, batch) in programs.items():
+            args = [jax.ShapeDtypeStruct((*batch, n), jnp.float32) for n in (5, 5, 2)]
+            module = export.export(jax.jit(fn), platforms=["cuda"], disabled_checks=check)(*args).mlir_module()
+            assert module.count("stablehlo.custom_call") == 1 and "__gpu$xla.gpu.triton" in module, name
+            assert "__nv_cosf" in module and "__nv_sinf" in module, name  # float32 libdevice, the physics inside
+
+
+def test_swimmer_kernel_option():
+    """``kernel=True`` (``kernel:Swimmer-v5``) steps the environment through the kernel with
+    the same transitions; it is a program of the closed form only."""
+    import envs
+
+    plain, params = envs.make("Swimmer-v5", max_episode_steps=20)
+    fused, _ = envs.make("kernel:Swimmer-v5", max_episode_steps=20)
+    assert fused.kernel and not plain.kernel
+    key = jax.random.key(0)
+    obs_a, state_a = plain.reset(key, params)
+    obs_b, state_b = fused.reset(key, params)
+    for t in range(5):
+        action = jax.random.uniform(jax.random.fold_in(key, t), (2,), minval=-1, maxval=1)
+        obs_a, state_a, r_a = plain.step(key, state_a, action, params)[:3]
+        obs_b, state_b, r_b = fused.step(key, state_b, action, params)[:3]
+        np.testing.assert_allclose(obs_b, obs_a, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(r_b, r_a, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="closed form"):
+        Swimmer(physics="mjx", kernel=True)
