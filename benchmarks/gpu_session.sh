@@ -73,13 +73,15 @@ part_report() {  # the report's Swimmer figures at full size and swimmer_best ov
     local dir=/tmp/report
     mkdir -p "$dir"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.15  # five trainers share the card
-    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --out "$dir/swimmer_best_32" \
+    # Every Swimmer here steps through the one-kernel closed form: the XLA program is launch-bound on a GPU
+    # (18 ms per env step on an H200), so run part_physics first and this only if the kernel is fast.
+    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --set env=kernel:Swimmer-v5 --out "$dir/swimmer_best_32" \
         --quiet --time-limit 480 "&&" python3 -m ddpg_jax.evaluate "$dir/swimmer_best_32" --episodes 10) &
     if [ -d .whl_nb ]; then  # the notebooks on the same card meanwhile
         (XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 part_notebooks) &
     fi
     run report_figures 560 python3 experiments/run_all.py --out "$dir" --parallel 4 --time-limit 420 \
-        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky
+        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky --set env=kernel:Swimmer-v5
     wait
     # Everything but the checkpoints and the figures' parameters, in one file (what $OUT can carry back).
     tar -czf "$out/report.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude './fig*/params' . && ls -la "$out/report.tar.gz"
