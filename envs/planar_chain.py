@@ -635,8 +635,9 @@ def mj_step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Arra
 def step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, n_steps: int = 1, unroll: bool = True):
     """``n_steps`` calls of ``mj_step`` on ``qpos[..., nq]``, ``qvel[..., nv]``, ``ctrl[..., nu]``.
 
-    ``unroll=True`` traces every step and stage as straight-line code (the fewest kernels
-    on a GPU); ``unroll=False`` loops over steps and stages with one copy of the dynamics.
+    ``unroll=True`` traces every step and stage as straight-line code (no loop conditions;
+    on a GPU XLA still makes over a thousand kernels of it, :func:`step_kernel` one);
+    ``unroll=False`` loops over steps and stages with one copy of the dynamics.
     """
     if unroll:
         for _ in range(n_steps):

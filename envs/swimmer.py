@@ -138,7 +138,7 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         physics: ``"closed_form"`` (:mod:`envs.planar_chain`, the fast exact path for
             planar chains) or ``"mjx"`` (MuJoCo MJX, for any model).
         unroll: closed form only: trace the frame skip and RK4 stages as straight-line
-            code (True: the fewest kernels, what a GPU wants) or as loops over one copy of
+            code (True: no loop conditions, the GPU default) or as loops over one copy of
             the dynamics (False: quick to compile, and the faster on a CPU). ``None``
             picks by JAX's default backend when the step is traced.
         kernel: closed form only: run the frame skip as one Pallas (Triton) kernel,
