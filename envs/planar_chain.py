@@ -657,10 +657,25 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     kernels; here the whole of it is one kernel (Triton), each program of its grid taking
     ``KERNEL_BLOCK`` envs (fewer when fewer are given), each scalar of the code a vector
     over them. Each dof travels as its own 1-D array, since a Triton block's sides must be
-    powers of two. Under ``vmap`` Pallas adds the mapped axes to the grid: still one kernel.
+    powers of two. Under ``vmap`` (the trainer steps each env in a ``vmap`` over envs and
+    agents) the mapped axes join the batch: one kernel over all the envs, in full blocks.
     ``interpret`` (default: off a GPU) runs the kernel with Pallas' interpreter, which is
     how it is tested on a CPU.
     """
+
+    @jax.custom_batching.custom_vmap
+    def call(qpos, qvel, ctrl):
+        return _pallas_step(chain, qpos, qvel, ctrl, n_steps, interpret)
+
+    @call.def_vmap
+    def call_batched(axis_size, in_batched, *args):  # a mapped axis is one more batch axis (nested vmaps recurse)
+        args = [x if batched else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, batched in zip(args, in_batched)]
+        return call(*args), (True, True)
+
+    return call(qpos, qvel, ctrl)
+
+
+def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool | None):
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pl_triton
 

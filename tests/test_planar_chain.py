@@ -29,6 +29,7 @@ implementation can reach; on trajectories where that is small, the closed form i
 
 from __future__ import annotations
 
+import math
 import os
 
 import gymnasium
@@ -435,6 +436,7 @@ def test_swimmer_uses_the_closed_form_by_default():
 # ------------------------------------------------------------- the Pallas kernel
 
 
+@pytest.mark.slow
 def test_kernel_is_the_same_physics_as_the_straight_line_program():
     """``step_kernel`` (one Pallas kernel, here in Pallas' interpreter) runs the straight-line
     program's arithmetic: one env step from 300 random states, limits included, the same to
@@ -484,6 +486,8 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu():
             module = export.export(jax.jit(fn), platforms=["cuda"], disabled_checks=check)(*args).mlir_module()
             assert module.count("stablehlo.custom_call") == 1 and "__gpu$xla.gpu.triton" in module, name
             assert "__nv_cosf" in module and "__nv_sinf" in module, name  # float32 libdevice, the physics inside
+            # the vmapped envs join the kernel's blocks (128 envs a program), not a grid axis per vmap
+            assert f"grid_x = {math.prod(batch) // planar_chain.KERNEL_BLOCK} : i32, grid_y = 1 : i32, grid_z = 1" in module, name
 
 
 def test_swimmer_kernel_option():
@@ -505,3 +509,21 @@ def test_swimmer_kernel_option():
         np.testing.assert_allclose(r_b, r_a, rtol=0, atol=1e-12)
     with pytest.raises(ValueError, match="closed form"):
         Swimmer(physics="mjx", kernel=True)
+
+
+@pytest.mark.slow
+def test_the_trainer_runs_on_the_kernel():
+    """``kernel:Swimmer-v5`` in the trainer (the env step inside vmaps over envs and agents,
+    inside the scan and the warm-up conds): the same evaluations as the default program, to
+    float32 round-off (the two programs order a few float32 operations differently)."""
+    from ddpg_jax import Config, make_population
+    from ddpg_jax.driver import run_population
+
+    returns = {}
+    with jax.enable_x64(False):
+        for env in ("Swimmer-v5", "kernel:Swimmer-v5"):
+            config = Config(env=env, total_steps=100, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=100,
+                            learning_starts=32, eval_episodes=1, max_episode_steps=50, num_envs=2)
+            returns[env] = run_population(config, make_population(config, seeds=2)).evaluations["return"]
+    assert np.all(returns["Swimmer-v5"] != 0)
+    np.testing.assert_allclose(returns["kernel:Swimmer-v5"], returns["Swimmer-v5"], rtol=1e-3, atol=1e-3)
