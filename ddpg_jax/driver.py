@@ -486,7 +486,7 @@ def run_population(
 
     timings["total"] = time.perf_counter() - started
     timings["agent_steps_trained"] = agent_steps - steps["agent_steps_start"]
-    timings["run"] = run_timings([*position.earlier_calls, {k: v for k, v in timings.items() if k != "run"}])
+    timings["run"] = run_timings([*position.earlier_calls, dict(timings)])
     records = position.records
     return RunResult(
         episodes=records.table("episodes"),

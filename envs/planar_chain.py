@@ -706,8 +706,8 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
         grid=(padded // block,),
         in_specs=[spec] * sum(sizes),
         out_specs=[spec] * (sizes[0] + sizes[1]),
-        # Triton, not Mosaic GPU: it takes vmapped grids. A warp a 32 envs (one for the
-        # single env of a vmapped per-env call).
+        # Triton, not Mosaic GPU (which takes no vmapped grids). A warp per 32 envs of a
+        # block, at least one.
         compiler_params=pl_triton.CompilerParams(num_warps=max(1, min(4, block // 32))),
         interpret=interpret,
     )(*columns(qpos), *columns(qvel), *columns(ctrl))

@@ -253,12 +253,12 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         self._check_precision()
         action = jnp.asarray(action, data.qpos.dtype).reshape((self.mj_model.nu,))
         xy_before = data.qpos[:2]
-        if self.physics == "closed_form" and self.kernel:
-            qpos, qvel = planar_chain.step_kernel(self.chain, data.qpos, data.qvel, action, self.frame_skip)
-            data = data.replace(qpos=qpos, qvel=qvel)
-        elif self.physics == "closed_form":
-            unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll
-            qpos, qvel = planar_chain.step(self.chain, data.qpos, data.qvel, action, self.frame_skip, unroll=unroll)
+        if self.physics == "closed_form":
+            if self.kernel:
+                qpos, qvel = planar_chain.step_kernel(self.chain, data.qpos, data.qvel, action, self.frame_skip)
+            else:
+                unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll
+                qpos, qvel = planar_chain.step(self.chain, data.qpos, data.qvel, action, self.frame_skip, unroll=unroll)
             data = data.replace(qpos=qpos, qvel=qvel)
         else:
             # fori_loop, not a Python loop: the (large) RK4 step body is traced and

@@ -501,6 +501,9 @@ def test_swimmer_kernel_option():
     key = jax.random.key(0)
     obs_a, state_a = plain.reset(key, params)
     obs_b, state_b = fused.reset(key, params)
+    action = jnp.zeros(2)
+    assert "pallas_call" in str(jax.make_jaxpr(fused.step)(key, state_b, action, params))  # it steps through the kernel
+    assert "pallas_call" not in str(jax.make_jaxpr(plain.step)(key, state_a, action, params))
     for t in range(5):
         action = jax.random.uniform(jax.random.fold_in(key, t), (2,), minval=-1, maxval=1)
         obs_a, state_a, r_a = plain.step(key, state_a, action, params)[:3]
