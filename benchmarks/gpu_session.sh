@@ -36,11 +36,16 @@ run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt
     echo "# [$name] exit ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$out/$name.txt"
 }
 
+part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA closed form, its compile, envs per program x warps
+    python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
+    python3 -c "import triton; print('triton', triton.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
+    run kernel_grid 300 python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json"
+}
 part_physics() {  # the closed form as one Pallas kernel per env step, at batches 1 and 4096, Gymnasium beside it
     # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)
-    run physics 150 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel --steps 1000 \
+    run physics 120 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel --steps 1000 \
         --mjx-batches "" --gymnasium-steps 20000
-    run kernels 60 python3 benchmarks/op_profile.py --program physics --unroll kernel --population 1 --steps 200 --executions 2
+    run kernels 90 python3 benchmarks/op_profile.py --program physics --unroll kernel --population 1 --steps 200 --executions 2
 }
 part_kernels() {  # kernels per env step of the XLA closed form at batch 1 (MJX: about 2,900)
     run kernels_xla 120 python3 benchmarks/op_profile.py --program physics --population 1 --steps 20 --executions 2
@@ -94,5 +99,5 @@ if [ "${1:-}" = "--" ]; then
     exit 0
 fi
 parts=("$@")
-[ ${#parts[@]} -eq 0 ] && parts=(physics kernels trainer profile rejax td3)
+[ ${#parts[@]} -eq 0 ] && parts=(kernel physics trainer profile rejax td3)
 for p in "${parts[@]}"; do "part_$p"; done

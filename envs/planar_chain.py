@@ -650,7 +650,7 @@ KERNEL_BLOCK = 128  # envs per program of step_kernel's grid (a power of two, as
 
 
 def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, n_steps: int = 1,
-                interpret: bool | None = None):
+                interpret: bool | None = None, block: int | None = None, num_warps: int | None = None):
     """:func:`step` as one Pallas kernel: ``n_steps`` straight-line ``mj_step``s per call.
 
     On a GPU XLA cuts :func:`step`'s scalar program into well over a thousand small
@@ -660,12 +660,14 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     powers of two. Under ``vmap`` (the trainer steps each env in a ``vmap`` over envs and
     agents) the mapped axes join the batch: one kernel over all the envs, in full blocks.
     ``interpret`` (default: off a GPU) runs the kernel with Pallas' interpreter, which is
-    how it is tested on a CPU.
+    how it is tested on a CPU. ``block`` (envs per program, a power of two; default
+    ``KERNEL_BLOCK``) and ``num_warps`` (default: one warp per 32 envs, at most 4) tune the
+    grid.
     """
 
     @jax.custom_batching.custom_vmap
     def call(qpos, qvel, ctrl):
-        return _pallas_step(chain, qpos, qvel, ctrl, n_steps, interpret)
+        return _pallas_step(chain, qpos, qvel, ctrl, n_steps, interpret, block, num_warps)
 
     @call.def_vmap
     def call_batched(axis_size, in_batched, *args):  # a mapped axis is one more batch axis (nested vmaps recurse)
@@ -675,7 +677,8 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     return call(qpos, qvel, ctrl)
 
 
-def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool | None):
+def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool | None, max_block: int | None,
+                 num_warps: int | None):
     from jax.experimental import pallas as pl
     from jax.experimental.pallas import triton as pl_triton
 
@@ -683,7 +686,10 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
         interpret = jax.default_backend() != "gpu"
     batch = qpos.shape[:-1]
     n = math.prod(batch)
-    block = min(KERNEL_BLOCK, 1 << max(n - 1, 0).bit_length())
+    max_block = KERNEL_BLOCK if max_block is None else int(max_block)
+    if max_block < 1 or max_block & (max_block - 1):
+        raise ValueError(f"block must be a power of two, got {max_block}")
+    block = min(max_block, 1 << max(n - 1, 0).bit_length())
     padded = -(-n // block) * block
     sizes = (qpos.shape[-1], qvel.shape[-1], ctrl.shape[-1])
 
@@ -708,7 +714,7 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
         out_specs=[spec] * (sizes[0] + sizes[1]),
         # Triton, not Mosaic GPU (which takes no vmapped grids). A warp per 32 envs of a
         # block, at least one.
-        compiler_params=pl_triton.CompilerParams(num_warps=max(1, min(4, block // 32))),
+        compiler_params=pl_triton.CompilerParams(num_warps=max(1, min(4, block // 32)) if num_warps is None else int(num_warps)),
         interpret=interpret,
     )(*columns(qpos), *columns(qvel), *columns(ctrl))
     unpad = lambda cols: jnp.stack(cols, axis=-1)[:n].reshape(*batch, len(cols))  # noqa: E731
