@@ -78,6 +78,8 @@ def _env_name(v):
         return "must be a string"
     if v in envs.REGISTRY or v.startswith(("gymnax:", "brax:")):
         return None
+    if (renamed := envs.renamed_message(v)) is not None:
+        return renamed.replace(f"env {v!r} is now", "is now")
     return _one_of(tuple(envs.REGISTRY))(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
 
 
@@ -98,7 +100,8 @@ class Config:
     """Everything that defines a run. See the module docstring for static vs sweepable."""
 
     # ---- environment (static) ----
-    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, mjx:Swimmer-v5...), gymnax:<id>, brax:<name>", _env_name)
+    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id>, brax:<name>", _env_name)
+    physics: str = _static("auto", "the env's physics program where it has several; auto: the fastest correct one for the device (Swimmer-v5: closed_form, kernel, mjx)")
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
 
@@ -150,6 +153,8 @@ class Config:
         errors = [f"{name}={getattr(self, name)!r}: {msg}" for name, msg in _field_errors(self)]
         if errors:  # the checks across fields below need every field to be of its type
             raise ConfigError("; ".join(errors))
+        if (physics := envs.physics_error(self.env, self.physics)) is not None:
+            errors.append(physics)
         if self.batch_size > self.buffer_size:
             errors.append(f"batch_size={self.batch_size} is larger than buffer_size={self.buffer_size}")
         if self.buffer_size % self.num_envs:

@@ -108,7 +108,7 @@ class PopulationFunctions(NamedTuple):
 def make_train(config: Config, env=None, env_params=None) -> Trainer:
     """Build the trainer for ``config``; ``env`` overrides ``config.env`` with any gymnax env."""
     if env is None:
-        env, env_params = envs.make(config.env, max_episode_steps=config.max_episode_steps)
+        env, env_params = envs.make(config.env, max_episode_steps=config.max_episode_steps, physics=config.physics)
     elif env_params is None:
         env_params = env.default_params
     obs_dim = int(env.observation_space(env_params).shape[0])

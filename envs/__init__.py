@@ -6,6 +6,11 @@ build it, when it counts as solved, the Gymnasium environment it matches (for
 Adding an environment is adding one entry there, or ``envs.register(EnvSpec(...))`` from
 your own code.
 
+An environment with several physics programs (the Swimmer: its closed form compiled by
+XLA, the same as one GPU kernel, or MuJoCo MJX) lists them in ``EnvSpec.physics``;
+``make(name, physics=...)`` picks one, and ``"auto"`` (the default) lets the environment
+pick the fastest correct one for the device it runs on.
+
 ``make(name)`` returns ``(env, params)`` for a registered name, and also for
 
 * ``gymnax:<id>``: any environment registered with gymnax;
@@ -29,20 +34,13 @@ class EnvSpec(NamedTuple):
     gymnasium_id: str | None = None  # the Gymnasium environment it matches step for step, for python -m ddpg_jax.evaluate
     render: Callable | None = None  # (env, states) -> RGB frames, for python -m ddpg_jax.render (see envs.render)
     fps: int = 30  # frames per second of a rendered episode (Gymnasium's render_fps)
+    physics: tuple[str, ...] = ()  # the programs make(..., physics=) may pick besides "auto" (passed to make as physics=)
 
 
 def _swimmer(**kwargs):
     from envs.swimmer import Swimmer  # MuJoCo model building is deferred until asked for
 
     return Swimmer(**kwargs)
-
-
-def _swimmer_mjx(**kwargs):
-    return _swimmer(physics="mjx", **kwargs)
-
-
-def _swimmer_kernel(**kwargs):
-    return _swimmer(kernel=True, **kwargs)
 
 
 def _gymnax(env_id: str) -> Callable[..., Any]:
@@ -59,27 +57,57 @@ REGISTRY: dict[str, EnvSpec] = {
     for spec in (
         EnvSpec("MountainCarContinuous-v0", MountainCarContinuous, solve_threshold=90.0,
                 gymnasium_id="MountainCarContinuous-v0", render=render.mountain_car, fps=30),
-        EnvSpec("Swimmer-v5", _swimmer, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
-        # The same Swimmer on MuJoCo MJX instead of the closed form (envs/swimmer.py says which to use).
-        EnvSpec("mjx:Swimmer-v5", _swimmer_mjx, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
-        # The closed form as one Pallas kernel per env step, for GPUs (envs.planar_chain.step_kernel).
-        EnvSpec("kernel:Swimmer-v5", _swimmer_kernel, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25),
+        # physics: the closed form compiled by XLA, the same as one Pallas kernel per env step (GPUs), or MJX
+        # (envs/swimmer.py says which to use; "auto" picks by device).
+        EnvSpec("Swimmer-v5", _swimmer, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25,
+                physics=("closed_form", "kernel", "mjx")),
         EnvSpec("Pendulum-v1", _gymnax("Pendulum-v1"), gymnasium_id="Pendulum-v1"),
     )
 }
 """The environments known by name: ``Config(env=...)`` takes these ids."""
 
+RENAMED = {"mjx:Swimmer-v5": ("Swimmer-v5", "mjx"), "kernel:Swimmer-v5": ("Swimmer-v5", "kernel")}
+"""Ids of earlier versions, now an id and a physics: ``old id -> (id, physics)`` (old run directories are read through it)."""
+
+
+def renamed_message(name: str) -> str | None:
+    """The one line that tells a user of an old id what to write now, or None."""
+    if name not in RENAMED:
+        return None
+    new, physics = RENAMED[name]
+    return f"env {name!r} is now env={new!r} with physics={physics!r}"
+
 
 def register(spec: EnvSpec) -> EnvSpec:
     """Make ``spec.id`` a name that ``make``, ``Config(env=...)``, evaluate and render know."""
-    if spec.id in REGISTRY or spec.id.startswith(("gymnax:", "brax:")):
+    if spec.id in REGISTRY or spec.id in RENAMED or spec.id.startswith(("gymnax:", "brax:")):
         raise ValueError(f"environment {spec.id!r} is already registered or names a gymnax/brax environment")
     REGISTRY[spec.id] = spec
     return spec
 
 
-def make(name: str, max_episode_steps: int = 0, **kwargs):
-    """The environment called ``name`` and its default params, optionally with a new time limit."""
+def physics_error(name: str, physics: str) -> str | None:
+    """Why environment ``name`` cannot run ``physics``, or None if it can (``auto`` always can)."""
+    if physics == "auto":
+        return None
+    choices = REGISTRY[name].physics if name in REGISTRY else ()
+    if physics in choices:
+        return None
+    if not choices:
+        return f"environment {name!r} has one physics program; physics must be 'auto', got {physics!r}"
+    return f"environment {name!r} takes physics 'auto' or one of {', '.join(map(repr, choices))}, got {physics!r}"
+
+
+def make(name: str, max_episode_steps: int = 0, physics: str = "auto", **kwargs):
+    """The environment called ``name`` and its default params, optionally with a new time limit.
+
+    ``physics`` picks among ``EnvSpec.physics`` (``"auto"``: the environment's own choice)."""
+    if (message := renamed_message(name)) is not None:
+        raise ValueError(message)
+    if (message := physics_error(name, physics)) is not None:
+        raise ValueError(message)
+    if physics != "auto":
+        kwargs["physics"] = physics
     if name in REGISTRY:
         env = REGISTRY[name].make(**kwargs)
     elif name.startswith("brax:"):
@@ -102,4 +130,10 @@ def make(name: str, max_episode_steps: int = 0, **kwargs):
     return env, params
 
 
-__all__ = ["REGISTRY", "EnvSpec", "MountainCarContinuous", "make", "register"]
+def describe_physics(env) -> str | None:
+    """One line naming the physics program ``env`` steps with, for environments that have several."""
+    describe = getattr(env, "describe_physics", None)
+    return describe() if callable(describe) else None
+
+
+__all__ = ["REGISTRY", "RENAMED", "EnvSpec", "MountainCarContinuous", "describe_physics", "make", "register"]

@@ -647,10 +647,73 @@ def step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, 
 
 
 KERNEL_BLOCK = 128  # envs per program of step_kernel's grid (a power of two, as Triton wants)
+MIN_COMPUTE_CAPABILITY = (8, 0)  # Triton's oldest NVIDIA target is Ampere
+
+
+class KernelUnavailable(ValueError):
+    """:func:`step_kernel` cannot run here; the message says why in one line."""
+
+
+def _backend() -> str:
+    return jax.default_backend()  # one seam, so that tests can stand a CPU in for a GPU
+
+
+def _import_pallas_triton():
+    """Pallas and its Triton backend (deprecated in JAX 0.11, to be removed): ImportError where gone."""
+    from jax.experimental import pallas as pl
+    from jax.experimental.pallas import triton as pl_triton
+
+    return pl, pl_triton
+
+
+def kernel_unavailable_reason(device=None) -> str | None:
+    """Why :func:`step_kernel` cannot run on ``device`` (default: JAX's first device), or None if it can.
+
+    It needs an NVIDIA GPU of compute capability 8.0 or newer (Triton's targets) and a jax
+    whose Pallas still has its Triton backend. Whether the kernel then compiles is
+    :func:`kernel_compile_failure`'s question.
+    """
+    device = jax.devices()[0] if device is None else device
+    if device.platform != "gpu":
+        return f"no GPU (the device is {device.platform})"
+    capability = str(getattr(device, "compute_capability", "") or "")
+    try:
+        major_minor = tuple(int(x) for x in capability.split(".")[:2])
+    except ValueError:
+        major_minor = ()
+    if len(major_minor) != 2:
+        return f"{getattr(device, 'device_kind', 'this GPU')} is not an NVIDIA GPU of known compute capability"
+    if major_minor < MIN_COMPUTE_CAPABILITY:
+        return (f"{getattr(device, 'device_kind', 'this GPU')} has compute capability {capability}; "
+                f"Triton needs {'.'.join(map(str, MIN_COMPUTE_CAPABILITY))} or newer")
+    try:
+        _import_pallas_triton()
+    except ImportError as error:
+        return f"this jax ({jax.__version__}) has no Pallas Triton backend ({error})"
+    return None
+
+
+def kernel_compile_failure(chain: PlanarChain, n_steps: int) -> str | None:
+    """Compile and run :func:`step_kernel` once on a few random states: None if it gives
+    :func:`step`'s result (float32 round-off), else why not, in one line."""
+    rng = np.random.default_rng(0)
+    q, v = (jnp.asarray(rng.uniform(-0.5, 0.5, (3, n)), jnp.float32) for n in (chain.nq, chain.nq))
+    u = jnp.asarray(rng.uniform(-1, 1, (3, len(chain.actuator_dof))), jnp.float32)
+    try:
+        got = jax.block_until_ready(jax.jit(lambda q, v, u: step_kernel(chain, q, v, u, n_steps))(q, v, u))
+    except Exception as error:  # whatever Triton or the lowering raises: the XLA program still works
+        first_line = (str(error).strip().splitlines() or [""])[0][:200]
+        return f"the kernel failed to compile ({type(error).__name__}: {first_line})"
+    want = jax.jit(lambda q, v, u: step(chain, q, v, u, n_steps, unroll=False))(q, v, u)
+    for name, a, b in zip(("qpos", "qvel"), got, want):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        if not np.all(np.isfinite(a)) or np.max(np.abs(a - b)) > 1e-3 * (1.0 + np.max(np.abs(b))):
+            return f"the kernel compiled but its {name} differs from the XLA program's (max {np.max(np.abs(a - b)):.3g})"
+    return None
 
 
 def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, n_steps: int = 1,
-                interpret: bool | None = None, block: int | None = None, num_warps: int | None = None):
+                interpret: bool = False, block: int | None = None, num_warps: int | None = None):
     """:func:`step` as one Pallas kernel: ``n_steps`` straight-line ``mj_step``s per call.
 
     On a GPU XLA cuts :func:`step`'s scalar program into well over a thousand small
@@ -659,10 +722,14 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     over them. Each dof travels as its own 1-D array, since a Triton block's sides must be
     powers of two. Under ``vmap`` (the trainer steps each env in a ``vmap`` over envs and
     agents) the mapped axes join the batch: one kernel over all the envs, in full blocks.
-    ``interpret`` (default: off a GPU) runs the kernel with Pallas' interpreter, which is
-    how it is tested on a CPU. ``block`` (envs per program, a power of two; default
-    ``KERNEL_BLOCK``) and ``num_warps`` (default: one warp per 32 envs, at most 4) tune the
-    grid.
+    Batch shapes broadcast and dtypes promote as in :func:`step`; a batch of no envs is
+    returned as it is.
+
+    It runs on an NVIDIA GPU (:func:`kernel_unavailable_reason`); elsewhere it raises
+    :class:`KernelUnavailable` at trace time, unless ``interpret=True`` asks for Pallas'
+    interpreter (slow: how the tests run it on a CPU). ``block`` (envs per program, a
+    power of two; default ``KERNEL_BLOCK``) and ``num_warps`` (default: one warp per 32
+    envs of a block, at most 4) tune the grid.
     """
 
     @jax.custom_batching.custom_vmap
@@ -674,18 +741,25 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
         args = [x if batched else jnp.broadcast_to(x, (axis_size, *x.shape)) for x, batched in zip(args, in_batched)]
         return call(*args), (True, True)
 
+    if not interpret and _backend() != "gpu":
+        raise KernelUnavailable(f"step_kernel runs on a GPU and the backend is {_backend()}; "
+                                "interpret=True runs it in Pallas' interpreter (slow, for tests)")
     return call(qpos, qvel, ctrl)
 
 
-def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool | None, max_block: int | None,
+def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool, max_block: int | None,
                  num_warps: int | None):
-    from jax.experimental import pallas as pl
-    from jax.experimental.pallas import triton as pl_triton
-
-    if interpret is None:
-        interpret = jax.default_backend() != "gpu"
-    batch = qpos.shape[:-1]
+    try:
+        pl, pl_triton = _import_pallas_triton()
+    except ImportError as error:
+        raise KernelUnavailable(f"this jax ({jax.__version__}) has no Pallas Triton backend ({error})") from None
+    # As step's arithmetic would: the inputs' batch shapes broadcast, their dtypes promote.
+    dtype = jnp.result_type(qpos, qvel, ctrl)
+    batch = jnp.broadcast_shapes(qpos.shape[:-1], qvel.shape[:-1], ctrl.shape[:-1])
+    qpos, qvel, ctrl = (jnp.broadcast_to(jnp.asarray(x, dtype), (*batch, x.shape[-1])) for x in (qpos, qvel, ctrl))
     n = math.prod(batch)
+    if n == 0:  # nothing to step (a grid of no programs is not a kernel Triton accepts)
+        return qpos, qvel
     max_block = KERNEL_BLOCK if max_block is None else int(max_block)
     if max_block < 1 or max_block & (max_block - 1):
         raise ValueError(f"block must be a power of two, got {max_block}")
@@ -694,7 +768,7 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
     sizes = (qpos.shape[-1], qvel.shape[-1], ctrl.shape[-1])
 
     def columns(x):  # [..., k] -> k arrays [padded]; the padding envs (all zeros) are dropped after
-        flat = jnp.pad(x.reshape(n, x.shape[-1]).astype(qpos.dtype), ((0, padded - n), (0, 0)))
+        flat = jnp.pad(x.reshape(n, x.shape[-1]), ((0, padded - n), (0, 0)))
         return [flat[:, i] for i in range(x.shape[-1])]
 
     def kernel(*refs):
@@ -708,7 +782,7 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
     spec = pl.BlockSpec((block,), lambda i: (i,))
     out = pl.pallas_call(
         kernel,
-        out_shape=[jax.ShapeDtypeStruct((padded,), qpos.dtype)] * (sizes[0] + sizes[1]),
+        out_shape=[jax.ShapeDtypeStruct((padded,), dtype)] * (sizes[0] + sizes[1]),
         grid=(padded // block,),
         in_specs=[spec] * sum(sizes),
         out_specs=[spec] * (sizes[0] + sizes[1]),

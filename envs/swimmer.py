@@ -81,6 +81,51 @@ DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets",
 PHYSICS = ("closed_form", "mjx")
 """The engines a :class:`Swimmer` can step with (see the module docstring)."""
 
+PHYSICS_CHOICES = ("auto", "closed_form", "kernel", "mjx")
+"""What ``Swimmer(physics=...)`` takes: an engine, the closed form's one-kernel program, or ``auto``."""
+
+
+class PhysicsFallbackWarning(UserWarning):
+    """``physics="auto"`` on a GPU where the one-kernel Swimmer cannot run: the XLA closed form steps instead."""
+
+
+_AUTO_CHOICES: dict = {}  # (device, chain, frame_skip) -> (physics, reason): probed once per process
+
+
+def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
+    """The program ``physics`` names on ``device`` (JAX's first by default): ``closed_form``, ``kernel`` or ``mjx``.
+
+    ``auto`` is the fastest correct program there: on a GPU the one-kernel closed form
+    (:func:`envs.planar_chain.step_kernel`), once it has compiled and matched the XLA
+    program on a few states; anywhere else the XLA closed form (its loops, on a CPU).
+    Where a GPU cannot run the kernel (compute capability below 8.0, a jax without
+    Pallas' Triton backend, a kernel that fails to compile) ``auto`` falls back to the XLA
+    closed form with one :class:`PhysicsFallbackWarning`, once per process. ``kernel``
+    asked for by name where it cannot run is an error (:class:`planar_chain.KernelUnavailable`).
+    """
+    if physics not in PHYSICS_CHOICES:
+        raise ValueError(f"physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
+    if physics in ("closed_form", "mjx"):
+        return physics
+    device = jax.devices()[0] if device is None else device
+    if physics == "kernel":
+        reason = planar_chain.kernel_unavailable_reason(device)
+        if reason:
+            raise planar_chain.KernelUnavailable(f"physics='kernel' cannot run here: {reason}; use physics='auto' or 'closed_form'")
+        return "kernel"
+    if device.platform != "gpu":
+        return "closed_form"
+    key = (str(device), chain, frame_skip)
+    if key not in _AUTO_CHOICES:
+        reason = planar_chain.kernel_unavailable_reason(device) or planar_chain.kernel_compile_failure(chain, frame_skip)
+        _AUTO_CHOICES[key] = ("closed_form" if reason else "kernel", reason)
+        if reason:
+            import warnings
+
+            warnings.warn(f"Swimmer physics='auto' on {getattr(device, 'device_kind', device)}: {reason}; "
+                          "stepping the XLA closed form instead (correct, but launch-bound on a GPU)", PhysicsFallbackWarning, stacklevel=3)
+    return _AUTO_CHOICES[key][0]
+
 
 def validate_model(model: mujoco.MjModel) -> None:
     """Refuse a model that MJX's JAX backend would simulate differently from MuJoCo.
@@ -135,15 +180,19 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
     """Gymnasium's ``Swimmer-v5`` as a pure-functional gymnax environment.
 
     Args:
-        physics: ``"closed_form"`` (:mod:`envs.planar_chain`, the fast exact path for
-            planar chains) or ``"mjx"`` (MuJoCo MJX, for any model).
-        unroll: closed form only: trace the frame skip and RK4 stages as straight-line
+        physics: ``"auto"`` (the default: the fastest correct program for the device,
+            see :func:`resolve_physics`), ``"closed_form"`` (:mod:`envs.planar_chain`
+            compiled by XLA, the fast exact path for planar chains on a CPU),
+            ``"kernel"`` (the same closed form as one Pallas/Triton kernel per env step,
+            :func:`envs.planar_chain.step_kernel`: NVIDIA GPUs of compute capability 8.0
+            or newer) or ``"mjx"`` (MuJoCo MJX, for any model). The program chosen is
+            ``self.physics``.
+        unroll: ``closed_form`` only: trace the frame skip and RK4 stages as straight-line
             code (True: no loop conditions, the GPU default) or as loops over one copy of
             the dynamics (False: quick to compile, and the faster on a CPU). ``None``
             picks by JAX's default backend when the step is traced.
-        kernel: closed form only: run the frame skip as one Pallas (Triton) kernel,
-            :func:`envs.planar_chain.step_kernel`, the same arithmetic as the straight-line
-            program; off a GPU it runs in Pallas' interpreter (for tests, slow).
+        interpret: ``kernel`` only: run the kernel in Pallas' interpreter, which works
+            on any device (slow: for tests).
         xml_file: MJCF model; defaults to the vendored Gymnasium ``swimmer.xml``.
         frame_skip: MuJoCo steps per env step (``dt = frame_skip * timestep``).
         forward_reward_weight: weight of the forward velocity in the reward.
@@ -163,22 +212,22 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         ctrl_cost_weight: float = 1e-4,
         reset_noise_scale: float = 0.1,
         exclude_current_positions_from_observation: bool = True,
-        physics: str = "closed_form",
+        physics: str = "auto",
         unroll: bool | None = None,
-        kernel: bool = False,
+        interpret: bool = False,
     ):
         super().__init__()
         if int(frame_skip) < 1:
             raise ValueError(f"frame_skip must be >= 1, got {frame_skip}")
-        if physics not in PHYSICS:
-            raise ValueError(f"physics must be one of {PHYSICS}, got {physics!r}")
-        if kernel and physics != "closed_form":
-            raise ValueError(f"kernel=True is a program of the closed form, not of physics={physics!r}")
-        self.physics = physics
+        if physics not in PHYSICS_CHOICES:
+            raise ValueError(f"physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
+        if interpret and physics != "kernel":
+            raise ValueError(f"interpret=True runs the kernel in Pallas' interpreter; it needs physics='kernel', not {physics!r}")
         self.unroll = unroll
-        self.kernel = bool(kernel)
+        self.interpret = bool(interpret)
+        self.requested_physics = physics
         self.xml_file = str(xml_file)
-        self.frame_skip = int(frame_skip)
+        self.frame_skip = int(frame_skip)  # set before the physics is resolved: the kernel's probe steps it
         self.forward_reward_weight = float(forward_reward_weight)
         self.ctrl_cost_weight = float(ctrl_cost_weight)
         self.reset_noise_scale = float(reset_noise_scale)
@@ -186,9 +235,13 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
 
         self.mj_model = mujoco.MjModel.from_xml_path(self.xml_file)
         validate_model(self.mj_model)
-        if physics == "closed_form":
+        if physics != "mjx":
             self.chain = planar_chain.chain_from_model(self.mj_model)
-        else:
+            # The interpreter runs anywhere; otherwise the device decides (and may refuse "kernel").
+            physics = "kernel" if self.interpret else resolve_physics(physics, self.chain, self.frame_skip)
+        self.physics = physics  # the program that steps: closed_form, kernel or mjx
+        self.engine = "mjx" if physics == "mjx" else "closed_form"  # the state it steps: ChainData or mjx.Data
+        if self.engine == "mjx":
             self.x64 = bool(jax.config.jax_enable_x64)
             self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         # Gymnasium: init_qpos/init_qvel are the state of a fresh MjData (qpos0, 0).
@@ -199,12 +252,23 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         self.dt = self.mj_model.opt.timestep * self.frame_skip
         self._obs_size = self.mj_model.nq + self.mj_model.nv - 2 * self.exclude_current_positions_from_observation
 
+    def describe_physics(self) -> str:
+        """One line naming the program that steps this Swimmer (the run's plan prints it, config.json keeps it)."""
+        if self.physics == "kernel":
+            program = "closed form, one Pallas/Triton kernel per env step" + (" (Pallas' interpreter)" if self.interpret else "")
+        elif self.physics == "closed_form":
+            program = "closed form compiled by XLA" + {None: "", True: " (straight-line)", False: " (loops)"}[self.unroll]
+        else:
+            program = "MuJoCo MJX"
+        chosen = "chosen by physics='auto' for this device" if self.requested_physics == "auto" else "as asked"
+        return f"physics={self.physics}: {program}; {chosen}"
+
     # ----------------------------------------------------------------- shared math
     # One implementation of the physics, reward and observation, used by both the
     # gymnax front end (step_env/reset_env) and the brax one (SwimmerBrax).
 
     def _check_precision(self) -> None:
-        if self.physics == "mjx" and bool(jax.config.jax_enable_x64) != self.x64:
+        if self.engine == "mjx" and bool(jax.config.jax_enable_x64) != self.x64:
             built = "float64 (jax_enable_x64 on)" if self.x64 else "float32 (jax_enable_x64 off)"
             raise RuntimeError(
                 f"this Swimmer's MJX model was built in {built} and must be used in the "
@@ -217,7 +281,7 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         key_qpos, key_qvel = jax.random.split(key)
         dtype = jnp.zeros(()).dtype  # float32, or float64 under jax_enable_x64
         data = ChainData(jnp.zeros(self.mj_model.nq, dtype), jnp.zeros(self.mj_model.nv, dtype))
-        if self.physics == "mjx":
+        if self.engine == "mjx":
             data = mjx.make_data(self.mj_model, impl="jax")
             dtype = data.qpos.dtype
         lo, hi = -self.reset_noise_scale, self.reset_noise_scale
@@ -237,7 +301,7 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         self._check_precision()
         dtype = data.qpos.dtype
         data = data.replace(qpos=jnp.asarray(qpos, dtype), qvel=jnp.asarray(qvel, dtype))
-        return data if self.physics == "closed_form" else mjx.forward(self.mjx_model, data)
+        return data if self.engine == "closed_form" else mjx.forward(self.mjx_model, data)
 
     def obs_from_data(self, data) -> jax.Array:
         """``concat(qpos[2:], qvel)``, or ``concat(qpos, qvel)`` with the positions."""
@@ -253,9 +317,9 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         self._check_precision()
         action = jnp.asarray(action, data.qpos.dtype).reshape((self.mj_model.nu,))
         xy_before = data.qpos[:2]
-        if self.physics == "closed_form":
-            if self.kernel:
-                qpos, qvel = planar_chain.step_kernel(self.chain, data.qpos, data.qvel, action, self.frame_skip)
+        if self.engine == "closed_form":
+            if self.physics == "kernel":
+                qpos, qvel = planar_chain.step_kernel(self.chain, data.qpos, data.qvel, action, self.frame_skip, interpret=self.interpret)
             else:
                 unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll
                 qpos, qvel = planar_chain.step(self.chain, data.qpos, data.qvel, action, self.frame_skip, unroll=unroll)
@@ -378,7 +442,7 @@ class SwimmerBrax(brax_base.Env):
 
     @property
     def backend(self) -> str:
-        return self.swimmer.physics
+        return self.swimmer.physics  # closed_form, kernel or mjx
 
     @property
     def dt(self) -> float:

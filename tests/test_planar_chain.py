@@ -418,19 +418,31 @@ def test_refuses_models_outside_the_family(tmp_path, replacements, match):
     assert "MJX" in str(info.value) and "\n" not in str(info.value)
 
 
-def test_swimmer_uses_the_closed_form_by_default():
-    """``Swimmer-v5`` is the closed form; ``mjx:Swimmer-v5`` the same environment on MJX,
-    known to the config and evaluated against the same Gymnasium environment."""
+def test_swimmer_physics_is_one_option():
+    """``Swimmer-v5`` picks its physics program by one option, not by registry ids: on a CPU
+    ``auto`` is the closed form; ``physics="mjx"`` is the same environment on MJX, known to the
+    config and evaluated against the same Gymnasium environment; the ids of earlier versions
+    (``mjx:Swimmer-v5``, ``kernel:Swimmer-v5``) are refused with one line naming the new form."""
     import envs
     from ddpg_jax import Config
+    from ddpg_jax.config import ConfigError
 
     env = Swimmer()
     assert env.physics == "closed_form" and env.chain == planar_chain.chain_from_model(env.mj_model)
     assert envs.make("Swimmer-v5")[0].physics == "closed_form"
-    mjx_env, params = envs.make("mjx:Swimmer-v5", max_episode_steps=50)
+    assert "chosen by physics='auto'" in envs.describe_physics(env) and "XLA" in envs.describe_physics(env)
+    mjx_env, params = envs.make("Swimmer-v5", physics="mjx", max_episode_steps=50)
     assert mjx_env.physics == "mjx" and params.max_steps_in_episode == 50
-    assert Config(env="mjx:Swimmer-v5").env == "mjx:Swimmer-v5"
-    assert envs.REGISTRY["mjx:Swimmer-v5"].gymnasium_id == envs.REGISTRY["Swimmer-v5"].gymnasium_id == "Swimmer-v5"
+    assert Config(env="Swimmer-v5", physics="mjx").physics == "mjx"
+    assert not [name for name in envs.REGISTRY if ":" in name]  # prefixes name sources (gymnax:, brax:) again
+    for old, physics in (("mjx:Swimmer-v5", "mjx"), ("kernel:Swimmer-v5", "kernel")):
+        with pytest.raises(ValueError, match=f"is now env='Swimmer-v5' with physics='{physics}'") as info:
+            envs.make(old)
+        assert "\n" not in str(info.value)
+        with pytest.raises(ConfigError, match=f"with physics='{physics}'"):
+            Config(env=old)
+    with pytest.raises(ConfigError, match="has one physics program"):
+        Config(env="MountainCarContinuous-v0", physics="mjx")
 
 
 # ------------------------------------------------------------- the Pallas kernel
@@ -446,7 +458,7 @@ def test_kernel_is_the_same_physics_as_the_straight_line_program():
     chain = planar_chain.chain_from_model(MODEL)
     q, v, u = (jnp.asarray(x, jnp.float64) for x in (qpos, qvel, ctrl))
     ref_q, ref_v = jax.jit(lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=True))(q, v, u)
-    kernel = jax.jit(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP))
+    kernel = jax.jit(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=True))
     for shape in [(300,), (20, 15)]:
         got_q, got_v = kernel(q.reshape(*shape, 5), v.reshape(*shape, 5), u.reshape(*shape, 2))
         assert got_q.shape == (*shape, 5) and got_v.shape == (*shape, 5)
@@ -454,7 +466,7 @@ def test_kernel_is_the_same_physics_as_the_straight_line_program():
         np.testing.assert_allclose(got_v.reshape(300, 5), ref_v, rtol=0, atol=1e-13)
     one_q, _ = kernel(q[7], v[7], u[7])
     np.testing.assert_allclose(one_q, ref_q[7], rtol=0, atol=1e-13)
-    nested = jax.jit(jax.vmap(jax.vmap(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP))))
+    nested = jax.jit(jax.vmap(jax.vmap(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=True))))
     vm_q, vm_v = nested(q.reshape(20, 15, 5), v.reshape(20, 15, 5), u.reshape(20, 15, 2))
     np.testing.assert_allclose(vm_q.reshape(300, 5), ref_q, rtol=0, atol=1e-13)
     np.testing.assert_allclose(vm_v.reshape(300, 5), ref_v, rtol=0, atol=1e-13)
@@ -468,11 +480,12 @@ def test_kernel_is_the_same_physics_as_the_straight_line_program():
     assert limited >= 10
 
 
-def test_kernel_lowers_to_one_triton_kernel_for_a_gpu():
+def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
     """Without a GPU, lower the float32 program for CUDA: the env step, batched and under
     nested vmap, is one Triton kernel and nothing else of consequence (the reshapes and
     pads around it are copies)."""
     export = pytest.importorskip("jax.export")
+    monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")  # traced as for a GPU: what export lowers for
     chain = planar_chain.chain_from_model(MODEL)
     check = [export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")]
     with jax.enable_x64(False):
@@ -490,43 +503,132 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu():
             assert f"grid_x = {math.prod(batch) // planar_chain.KERNEL_BLOCK} : i32, grid_y = 1 : i32, grid_z = 1" in module, name
 
 
-def test_swimmer_kernel_option():
-    """``kernel=True`` (``kernel:Swimmer-v5``) steps the environment through the kernel with
-    the same transitions; it is a program of the closed form only."""
-    import envs
+@pytest.mark.slow
+def test_kernel_edges_are_steps():
+    """What ``step`` takes, ``step_kernel`` takes alike: no envs (shape kept, no kernel
+    launched), batch shapes that broadcast (one state, many controls), and float32 mixed with
+    float64, which promotes to float64 as ``step``'s arithmetic does rather than falling to
+    ``qpos``'s dtype."""
+    chain = planar_chain.chain_from_model(MODEL)
+    qpos, qvel, ctrl = random_states(np.random.default_rng(8), 6)
+    kernel = lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=True)  # noqa: E731
+    ref = lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=False)  # noqa: E731
 
-    plain, params = envs.make("Swimmer-v5", max_episode_steps=20)
-    fused, _ = envs.make("kernel:Swimmer-v5", max_episode_steps=20)
-    assert fused.kernel and not plain.kernel
-    key = jax.random.key(0)
-    obs_a, state_a = plain.reset(key, params)
-    obs_b, state_b = fused.reset(key, params)
-    action = jnp.zeros(2)
-    assert "pallas_call" in str(jax.make_jaxpr(fused.step)(key, state_b, action, params))  # it steps through the kernel
-    assert "pallas_call" not in str(jax.make_jaxpr(plain.step)(key, state_a, action, params))
-    for t in range(5):
-        action = jax.random.uniform(jax.random.fold_in(key, t), (2,), minval=-1, maxval=1)
-        obs_a, state_a, r_a = plain.step(key, state_a, action, params)[:3]
-        obs_b, state_b, r_b = fused.step(key, state_b, action, params)[:3]
-        np.testing.assert_allclose(obs_b, obs_a, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(r_b, r_a, rtol=0, atol=1e-12)
-    with pytest.raises(ValueError, match="closed form"):
-        Swimmer(physics="mjx", kernel=True)
+    empty = kernel(jnp.zeros((0, 5)), jnp.zeros((0, 5)), jnp.zeros((0, 2)))
+    assert [x.shape for x in empty] == [(0, 5), (0, 5)]
+    assert "pallas_call" not in str(jax.make_jaxpr(kernel)(jnp.zeros((0, 5)), jnp.zeros((0, 5)), jnp.zeros((0, 2))))
+
+    q1, v1, us = jnp.asarray(qpos[0]), jnp.asarray(qvel[0]), jnp.asarray(ctrl)  # [5], [5], [6, 2]
+    got, want = kernel(q1, v1, us), ref(q1, v1, us)
+    for a, b in zip(got, want):
+        assert a.shape == b.shape == (6, 5)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+    q32 = jnp.asarray(qpos, jnp.float32)
+    got, want = kernel(q32, jnp.asarray(qvel), jnp.asarray(ctrl)), ref(q32, jnp.asarray(qvel), jnp.asarray(ctrl))
+    for a, b in zip(got, want):
+        assert a.dtype == b.dtype == jnp.float64
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_the_kernel_off_a_gpu_refuses_in_one_line():
+    """Asked for by name where it cannot run, the kernel never runs Pallas' interpreter
+    unasked: ``step_kernel`` and ``Swimmer(physics="kernel")`` refuse in one line, which says
+    how to get the interpreter (an explicit flag) or the XLA program."""
+    chain = planar_chain.chain_from_model(MODEL)
+    with pytest.raises(planar_chain.KernelUnavailable, match="interpret=True") as info:
+        planar_chain.step_kernel(chain, jnp.zeros(5), jnp.zeros(5), jnp.zeros(2), FRAME_SKIP)
+    assert "\n" not in str(info.value)
+    with pytest.raises(planar_chain.KernelUnavailable, match="no GPU.*physics='auto'") as info:
+        Swimmer(physics="kernel")
+    assert "\n" not in str(info.value)
+    assert Swimmer(physics="kernel", interpret=True).physics == "kernel"
+    with pytest.raises(ValueError, match="needs physics='kernel'"):
+        Swimmer(interpret=True)
+
+
+class FakeGPU:
+    """What ``resolve_physics`` reads of a device: a GPU of a given compute capability."""
+
+    platform = "gpu"
+
+    def __init__(self, capability: str):
+        self.compute_capability, self.device_kind = capability, f"Fake GPU sm_{capability.replace('.', '')}"
+
+    def __str__(self):
+        return f"fake-gpu:{self.compute_capability}"
+
+
+@pytest.fixture
+def fresh_choices(monkeypatch):
+    from envs import swimmer
+
+    monkeypatch.setattr(swimmer, "_AUTO_CHOICES", {})  # physics="auto" probes once per process: forget earlier probes
+    return swimmer
+
+
+def _auto_on(device, swimmer) -> tuple[str, list]:
+    import warnings
+
+    chain = planar_chain.chain_from_model(MODEL)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        physics = swimmer.resolve_physics("auto", chain, FRAME_SKIP, device=device)
+        again = swimmer.resolve_physics("auto", chain, FRAME_SKIP, device=device)  # decided once: no second warning
+    assert again == physics
+    return physics, [w for w in caught if issubclass(w.category, swimmer.PhysicsFallbackWarning)]
+
+
+@pytest.mark.parametrize("case", ["old gpu", "no triton", "does not compile"])
+def test_auto_falls_back_to_the_xla_closed_form_with_one_warning(case, fresh_choices, monkeypatch):
+    """``physics="auto"`` on a GPU where the kernel cannot run steps the XLA closed form, and
+    says so in exactly one warning line: a GPU older than compute capability 8.0, a jax whose
+    Pallas has no Triton backend, a kernel that fails to compile (here: lowered for Triton on
+    a CPU, which cannot compile it). A GPU where all is well gets the kernel, silently."""
+    swimmer = fresh_choices
+    device = FakeGPU("7.5" if case == "old gpu" else "9.0")
+    if case == "no triton":
+        def no_triton():
+            raise ImportError("cannot import name 'triton' from 'jax.experimental.pallas'")
+
+        monkeypatch.setattr(planar_chain, "_import_pallas_triton", no_triton)
+    if case == "does not compile":
+        monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")  # past the guard: the real lowering fails
+    physics, warned = _auto_on(device, swimmer)
+    assert physics == "closed_form"
+    assert len(warned) == 1 and "\n" not in str(warned[0].message)
+    expected = {"old gpu": "compute capability 7.5; Triton needs 8.0", "no triton": "no Pallas Triton backend",
+                "does not compile": "failed to compile"}[case]
+    assert expected in str(warned[0].message) and "XLA closed form" in str(warned[0].message)
+
+
+def test_auto_picks_the_kernel_where_it_compiles_and_matches(fresh_choices, monkeypatch):
+    """Where the probe compiles the kernel and it gives the XLA program's numbers, ``auto`` is
+    the kernel, with no warning (the probe here runs the interpreter in the kernel's place)."""
+    swimmer = fresh_choices
+    real = planar_chain.step_kernel
+    monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: real(*a, **{**k, "interpret": True}))
+    physics, warned = _auto_on(FakeGPU("9.0"), swimmer)
+    assert physics == "kernel" and not warned
+    assert swimmer.resolve_physics("auto", planar_chain.chain_from_model(MODEL), FRAME_SKIP, device=jax.devices("cpu")[0]) == "closed_form"
 
 
 @pytest.mark.slow
 def test_the_trainer_runs_on_the_kernel():
-    """``kernel:Swimmer-v5`` in the trainer (the env step inside vmaps over envs and agents,
-    inside the scan and the warm-up conds): the same evaluations as the default program, to
-    float32 round-off (the two programs order a few float32 operations differently)."""
-    from ddpg_jax import Config, make_population
+    """The kernel in the trainer (the env step inside vmaps over envs and agents, inside the
+    scan and the warm-up conds; Pallas' interpreter on a CPU): the same evaluations as the
+    default program, to float32 round-off (the two programs order a few float32 operations
+    differently)."""
+    from ddpg_jax import Config, make_population, make_train
     from ddpg_jax.driver import run_population
 
     returns = {}
     with jax.enable_x64(False):
-        for env in ("Swimmer-v5", "kernel:Swimmer-v5"):
-            config = Config(env=env, total_steps=100, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=100,
-                            learning_starts=32, eval_episodes=1, max_episode_steps=50, num_envs=2)
-            returns[env] = run_population(config, make_population(config, seeds=2)).evaluations["return"]
-    assert np.all(returns["Swimmer-v5"] != 0)
-    np.testing.assert_allclose(returns["kernel:Swimmer-v5"], returns["Swimmer-v5"], rtol=1e-3, atol=1e-3)
+        config = Config(env="Swimmer-v5", total_steps=100, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=100,
+                        learning_starts=32, eval_episodes=1, max_episode_steps=50, num_envs=2)
+        for physics in ("closed_form", "kernel"):
+            env = Swimmer(physics=physics, interpret=physics == "kernel")
+            trainer = make_train(config, env=env, env_params=env.default_params.replace(max_steps_in_episode=50))
+            returns[physics] = run_population(config, make_population(config, seeds=2), trainer=trainer).evaluations["return"]
+    assert np.all(returns["closed_form"] != 0)
+    np.testing.assert_allclose(returns["kernel"], returns["closed_form"], rtol=1e-3, atol=1e-3)
