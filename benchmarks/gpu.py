@@ -66,7 +66,7 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
     return rows
 
 
-def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, swimmer: str = "Swimmer-v5"):
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto"):
     """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
 
     The three programs are built and warmed up first, then timed in turns (``rounds``
@@ -75,10 +75,12 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, 
     rows = []
     for p in populations:
         timers, compile_s = {}, {}
+        swimmer = "Swimmer-v5"
         for env_name in ("MountainCarContinuous-v0", swimmer):
-            config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0)
+            config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0,
+                            physics=physics if env_name == swimmer else "auto")
             timers[env_name], compile_s[env_name] = chunk_timer(config, p)
-        env, params = envs.make(swimmer)
+        env, params = envs.make(swimmer, physics=physics)
         run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
                                      steps=min(chunk_steps, 500))
         keys = iter(jax.random.split(jax.random.key(1), 2 * rounds + 1))
@@ -188,7 +190,7 @@ def main(argv=None):
                         required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
-    parser.add_argument("--swimmer", default="Swimmer-v5", help="swimmer_vs_mountaincar: the Swimmer's env id (kernel:Swimmer-v5, mjx:Swimmer-v5)")
+    parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx)")
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
     parser.add_argument("--rejax-hidden", default="64,256")
     parser.add_argument("--json", help="also write the rows to this file")
@@ -212,7 +214,8 @@ def main(argv=None):
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
     elif args.part == "swimmer_vs_mountaincar":
-        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps, swimmer=args.swimmer)
+        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps, physics=args.swimmer_physics)
+        print(f"# Swimmer: {envs.describe_physics(envs.make('Swimmer-v5', physics=args.swimmer_physics)[0])}")
     elif args.part == "physics":
         rows = physics_rows(pops, args.chunk_steps)
     else:  # scaling: one row per device count; on one GPU, one row

@@ -45,13 +45,13 @@ part_physics() {  # the closed form as one Pallas kernel per env step, at batche
     # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)
     run physics 120 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel --steps 1000 \
         --mjx-batches "" --gymnasium-steps 20000
-    run kernels 90 python3 benchmarks/op_profile.py --program physics --unroll kernel --population 1 --steps 200 --executions 2
+    run kernels 90 python3 benchmarks/op_profile.py --program physics --physics kernel --population 1 --steps 200 --executions 2
 }
 part_kernels() {  # kernels per env step of the XLA closed form at batch 1 (MJX: about 2,900)
     run kernels_xla 120 python3 benchmarks/op_profile.py --program physics --population 1 --steps 20 --executions 2
 }
 part_trainer() {  # a Swimmer agent (the kernel) against a MountainCar agent, Table I networks, with the update ceiling
-    run trainer 240 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer kernel:Swimmer-v5 \
+    run trainer 240 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
         --populations 1,1024,4096 --chunk-steps 500
 }
 part_profile() {  # the update at populations 1 and 1024: where its time goes
@@ -80,13 +80,13 @@ part_report() {  # the report's Swimmer figures at full size and swimmer_best ov
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.15  # five trainers share the card
     # Every Swimmer here steps through the one-kernel closed form: the XLA program is launch-bound on a GPU
     # (18 ms per env step on an H200), so run part_physics first and this only if the kernel is fast.
-    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --set env=kernel:Swimmer-v5 --out "$dir/swimmer_best_32" \
+    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --set physics=kernel --out "$dir/swimmer_best_32" \
         --quiet --time-limit 480 "&&" python3 -m ddpg_jax.evaluate "$dir/swimmer_best_32" --episodes 10) &
     if [ -d .whl_nb ]; then  # the notebooks on the same card meanwhile
         (XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 part_notebooks) &
     fi
     run report_figures 560 python3 experiments/run_all.py --out "$dir" --parallel 4 --time-limit 420 \
-        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky --set env=kernel:Swimmer-v5
+        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky --set physics=kernel
     wait
     # Everything but the checkpoints and the figures' parameters, in one file (what $OUT can carry back).
     tar -czf "$out/report.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude './fig*/params' . && ls -la "$out/report.tar.gz"

@@ -136,9 +136,9 @@ def main(argv=None):
     parser.add_argument("--population", type=int, default=1024)
     parser.add_argument("--steps", type=int, default=200, help="scan iterations per execution")
     parser.add_argument("--executions", type=int, default=3, help="traced executions, after an untraced warm-up")
-    parser.add_argument("--physics", choices=["closed_form", "mjx"], default="closed_form", help="physics program only")
-    parser.add_argument("--unroll", choices=["auto", "true", "false", "kernel"], default="auto",
-                        help="physics program, closed form only (kernel: one Pallas kernel per env step)")
+    parser.add_argument("--physics", choices=["auto", "closed_form", "kernel", "mjx"], default="closed_form",
+                        help="physics program only (kernel: the closed form as one Pallas kernel per env step)")
+    parser.add_argument("--unroll", choices=["auto", "true", "false"], default="auto", help="physics program, closed_form only")
     parser.add_argument("--trace-dir", help="keep the trace here (default: a temporary directory)")
     parser.add_argument("--json", help="also write the tables to this file")
     args = parser.parse_args(argv)
@@ -149,9 +149,7 @@ def main(argv=None):
     env_kwargs = {}
     if args.program == "physics":
         env_kwargs["physics"] = args.physics
-        if args.physics == "closed_form" and args.unroll == "kernel":
-            env_kwargs["kernel"] = True
-        elif args.physics == "closed_form" and args.unroll != "auto":
+        if args.physics == "closed_form" and args.unroll != "auto":
             env_kwargs["unroll"] = args.unroll == "true"
     run = build_program(args.program, config, args.population, args.steps, **env_kwargs)
     run()  # compile and warm up outside the trace

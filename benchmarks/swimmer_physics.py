@@ -8,7 +8,7 @@ ratios say how many Gymnasium envs one call of ours is worth.
 
     python benchmarks/swimmer_physics.py --batches 1,16,256,4096 --steps 1000 --mjx-steps 50
     python benchmarks/swimmer_physics.py --batches 1,4096 --unroll true,false --mjx-batches 1,256
-    python benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,true --mjx-batches ''   # a GPU
+    python benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,true --mjx-batches ''   # a GPU (kernel: physics="kernel")
 """
 
 from __future__ import annotations
@@ -60,7 +60,10 @@ def main(argv=None):
     rows = []
 
     def add(physics: str, unroll, batch: int, steps: int):
-        program = {} if unroll is None else {"kernel": True} if unroll == "kernel" else {"unroll": unroll}
+        if unroll == "kernel":  # the closed form as one Pallas kernel per env step
+            physics, program = "kernel", {}
+        else:
+            program = {} if unroll is None else {"unroll": unroll}
         env, params = envs.make("Swimmer-v5", physics=physics, **program)
         t = time.perf_counter()
         rate = jax_env_rate(env, params, batch, steps)  # median of 3 after a compiling warm-up
