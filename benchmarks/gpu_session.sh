@@ -40,6 +40,8 @@ part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA clos
     python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
     python3 -c "import triton; print('triton', triton.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
     run kernel_grid 300 python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json"
+    # what physics="auto" picks on this card, and what its probe (a compile and a check against the XLA program) costs
+    run kernel_auto 120 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
 }
 part_physics() {  # the closed form as one Pallas kernel per env step, at batches 1 and 4096, Gymnasium beside it
     # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)

@@ -257,7 +257,8 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         if self.physics == "kernel":
             program = "closed form, one Pallas/Triton kernel per env step" + (" (Pallas' interpreter)" if self.interpret else "")
         elif self.physics == "closed_form":
-            program = "closed form compiled by XLA" + {None: "", True: " (straight-line)", False: " (loops)"}[self.unroll]
+            unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll  # as physics_step picks
+            program = "closed form compiled by XLA" + (" (straight-line)" if unroll else " (loops)")
         else:
             program = "MuJoCo MJX"
         chosen = "chosen by physics='auto' for this device" if self.requested_physics == "auto" else "as asked"
