@@ -53,12 +53,14 @@ def test_pendulum_steps_as_gymnasiums():
             before = tuple(ref.unwrapped.state)
             obs, reward, terminated, truncated, _ = ref.step(action)
             forced = _state(env, params, *before, t)  # teacher-forced: from Gymnasium's own state
-            got_obs, _, got_reward, got_term, got_trunc, _ = step(key, forced, jnp.asarray(action, jnp.float64), params)
+            _, _, got_reward, got_term, got_trunc, info = step(key, forced, jnp.asarray(action, jnp.float64), params)
+            got_obs = info["final_observation"]  # gymnax auto-resets: the step's own observation is kept here
             np.testing.assert_allclose(np.asarray(got_obs, np.float32), obs, rtol=0, atol=1e-6)
             # Gymnasium squares the float32 torque in float32 for the control cost: 1e-9, not 1e-12
             np.testing.assert_allclose(float(got_reward), reward, rtol=1e-9, atol=1e-9)
             assert (bool(got_term), bool(got_trunc)) == (terminated, truncated)
-            free_obs, free, *_ = step(key, free, jnp.asarray(action, jnp.float64), params)
+            _, free, _, _, _, free_info = step(key, free, jnp.asarray(action, jnp.float64), params)
+            free_obs = free_info["final_observation"]
             # free-running, Gymnasium's float32 torque term (above) is the only difference, and it grows slowly
             np.testing.assert_allclose(np.asarray(free_obs, np.float32), obs, rtol=0, atol=1e-3)
             checked += 1
