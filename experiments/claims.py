@@ -14,7 +14,7 @@ Gymnasium, and a verdict:
 * a claim that one arm does better: **confirmed** if the CI of the difference lies above 0,
   **refuted** if below, **inconclusive** if it contains 0;
 * a claim that two arms behave alike (Fig. 12): **confirmed** if the CI lies within
-  +-10% of the reference arm's mean, **refuted** if it excludes 0, else inconclusive;
+  +-10% (``ALIKE_MARGIN``) of the reference arm's mean, **refuted** if it excludes 0, else inconclusive;
 * Fig. 9 ("solves it, with rapid downs") and Fig. 11 ("not stable, not successful"): see
   :data:`CLAIMS`.
 
@@ -37,7 +37,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+import envs  # noqa: E402
 from ddpg_jax import outputs  # noqa: E402
+
+# The solve thresholds of the registry (Gymnasium's reward_threshold), never typed twice.
+MOUNTAIN_CAR_SOLVED = envs.REGISTRY["MountainCarContinuous-v0"].solve_threshold
+SWIMMER_SOLVED = envs.REGISTRY["Swimmer-v5"].solve_threshold
+ALIKE_MARGIN = 0.1  # two arms are "alike" when the CI of their difference lies within +-10% of the reference's mean
+
 
 def find_run(dirs: list[Path], name: str) -> Path | None:
     for d in dirs:
@@ -46,20 +53,22 @@ def find_run(dirs: list[Path], name: str) -> Path | None:
     return None
 
 
-def arm_returns(run: Path, **swept) -> np.ndarray:
-    """Each seed's mean Gymnasium return (final actor) in the combination with these swept values."""
-    df = pd.read_csv(run / "gymnasium_eval.csv")
+def rows_of_arm(path: Path, **swept) -> pd.DataFrame:
+    """The rows of a run's table (a CSV) in the combination with these swept values."""
+    df = pd.read_csv(path)
     for field, value in swept.items():
         df = df[np.isclose(df[field], value)]
-    return df.groupby("seed")["return"].mean().to_numpy()
+    return df
+
+
+def arm_returns(run: Path, **swept) -> np.ndarray:
+    """Each seed's mean Gymnasium return (final actor) in the combination with these swept values."""
+    return rows_of_arm(run / "gymnasium_eval.csv", **swept).groupby("seed")["return"].mean().to_numpy()
 
 
 def eval_curves(run: Path, **swept) -> np.ndarray:
     """``[seeds, evaluations]``: each seed's in-JAX evaluation return over training."""
-    df = pd.read_csv(run / "eval.csv")
-    for field, value in swept.items():
-        df = df[np.isclose(df[field], value)]
-    return df.groupby(["seed", "step"])["return"].mean().unstack("step").to_numpy()
+    return rows_of_arm(run / "eval.csv", **swept).groupby(["seed", "step"])["return"].mean().unstack("step").to_numpy()
 
 
 def difference_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95):
@@ -79,7 +88,7 @@ def better_verdict(low: float, high: float) -> str:
 
 
 def alike_verdict(low: float, high: float, reference: float) -> str:
-    margin = 0.1 * abs(reference)
+    margin = ALIKE_MARGIN * abs(reference)
     if -margin <= low and high <= margin:
         return "confirmed"
     return "refuted" if low > 0 or high < 0 else "inconclusive"
@@ -121,7 +130,7 @@ CLAIMS = [
 
 
 def claim_rows(dirs: list[Path]) -> list[dict]:
-    mc, sw = 90.0, 360.0
+    mc, sw = MOUNTAIN_CAR_SOLVED, SWIMMER_SOLVED
     rows = []
     claims = dict(CLAIMS)
 
@@ -140,7 +149,7 @@ def claim_rows(dirs: list[Path]) -> list[dict]:
         row = comparison_row("Fig. 8", claims["Fig. 8"], hi, lo, ("theta 0.25", "theta 0.10"), mc)
         fell_hi, reached_hi = downs(eval_curves(theta, ou_theta=0.25), mc)
         fell_lo, reached_lo = downs(eval_curves(theta, ou_theta=0.10), mc)
-        row["result"] += f"; seeds falling back below 90 after reaching it: {fell_hi}/{reached_hi} and {fell_lo}/{reached_lo}"
+        row["result"] += f"; seeds falling back below {mc:g} after reaching it: {fell_hi}/{reached_hi} and {fell_lo}/{reached_lo}"
         rows.append(row)
     else:
         missing("Fig. 8")
@@ -153,7 +162,7 @@ def claim_rows(dirs: list[Path]) -> list[dict]:
         share = np.sum(r >= mc) / len(r)
         verdict = "confirmed" if share >= 0.5 and fell > 0 else "refuted" if share < 0.5 else "inconclusive"
         rows.append({"figure": "Table I / Fig. 9", "claim": claims["Table I / Fig. 9"],
-                     "result": f"final {mean:.1f} [{low:.1f}, {high:.1f}]; {fell} of the {reached} seeds that reached 90 fell back below it",
+                     "result": f"final {mean:.1f} [{low:.1f}, {high:.1f}]; {fell} of the {reached} seeds that reached {mc:g} fell back below it",
                      "seeds": f"{len(r)}", "solved": solved(r, mc), "verdict": verdict})
     else:
         missing("Table I / Fig. 9")
@@ -174,7 +183,7 @@ def claim_rows(dirs: list[Path]) -> list[dict]:
         swing = np.nanmean(np.nanmax(c[:, half:], 1) - np.nanmin(c[:, half:], 1))
         verdict = "confirmed" if high < sw else "refuted" if low >= sw else "inconclusive"
         rows.append({"figure": "Fig. 11", "claim": claims["Fig. 11"],
-                     "result": f"final {mean:.1f} [{low:.1f}, {high:.1f}] against Gymnasium's 360; each seed's in-JAX evaluations "
+                     "result": f"final {mean:.1f} [{low:.1f}, {high:.1f}] against Gymnasium's {sw:g}; each seed's in-JAX evaluations "
                                f"swing by {swing:.0f} on average over the second half",
                      "seeds": f"{len(r)}", "solved": solved(r, sw), "verdict": verdict})
     else:
@@ -191,9 +200,7 @@ def claim_rows(dirs: list[Path]) -> list[dict]:
 
 def episode_curves(run: Path, **swept) -> np.ndarray:
     """``[seeds, episodes]``: each seed's training-episode returns, by episode index (NaN past its last)."""
-    df = pd.read_csv(run / "episodes.csv")
-    for field, value in swept.items():
-        df = df[np.isclose(df[field], value)]
+    df = rows_of_arm(run / "episodes.csv", **swept)
     df = df[df["env"] == 0] if "env" in df else df
     return df.pivot_table(index="seed", columns="episode", values="return").to_numpy()
 

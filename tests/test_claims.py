@@ -95,3 +95,22 @@ def test_cli_refuses_missing_directory(tmp_path, capsys):
 @pytest.mark.parametrize("low, high, verdict", [(1, 2, "confirmed"), (-2, -1, "refuted"), (-1, 1, "inconclusive")])
 def test_better_verdict(low, high, verdict):
     assert claims.better_verdict(low, high) == verdict
+
+
+@pytest.mark.parametrize("low, high, verdict", [
+    (-9, 9, "confirmed"),      # within +-10% of the reference's 100
+    (-10, 10, "confirmed"),    # the margin's edges belong to it
+    (-11, 9, "inconclusive"),  # past the margin, but 0 inside the interval
+    (-15, -5, "refuted"),      # excludes 0: the arms differ (a 50% margin would call this alike)
+    (2, 12, "refuted"),
+])
+def test_alike_verdict_at_its_boundaries(low, high, verdict):
+    assert claims.alike_verdict(low, high, 100.0) == verdict
+    assert claims.alike_verdict(low, high, -100.0) == verdict  # the margin is 10% of the reference's size
+
+
+def test_thresholds_are_the_registrys():
+    import envs
+
+    assert claims.MOUNTAIN_CAR_SOLVED == envs.REGISTRY["MountainCarContinuous-v0"].solve_threshold == 90.0
+    assert claims.SWIMMER_SOLVED == envs.REGISTRY["Swimmer-v5"].solve_threshold == 360.0
