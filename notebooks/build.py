@@ -1,6 +1,6 @@
 """Write the notebooks from the cell sources below, so they are reviewed as code.
 
-    python notebooks/build.py            # writes notebooks/*.ipynb whose cells changed, without outputs
+    python notebooks/build.py            # writes notebooks/*.ipynb whose cells changed (unchanged cells keep their outputs)
     python notebooks/build.py --execute  # also runs them (SIZE from DDPG_JAX_NOTEBOOK_SIZE)
 
 Each notebook has one size knob, ``SIZE``: ``"tiny"`` (CI, a CPU, a few minutes for all
@@ -20,12 +20,17 @@ from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 HERE = Path(__file__).parent
 
 INSTALL = '''\
-# Install: on Colab (or anywhere ddpg_jax is missing) pip installs the package from its
-# repository and keeps the runtime's GPU jax. Set REPOSITORY to where you cloned it from.
-import importlib.util, os, subprocess, sys
-REPOSITORY = os.environ.get("DDPG_JAX_REPOSITORY", "git+https://github.com/ddpg-jax/ddpg-jax")
+# Install: where ddpg_jax is missing, pip installs it and keeps the runtime's GPU jax: the clone
+# this notebook sits in, or else DDPG_JAX_REPOSITORY (any pip location, e.g. git+https://...).
+import importlib.util, os, pathlib, subprocess, sys
 if importlib.util.find_spec("ddpg_jax") is None:
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", REPOSITORY], check=True)
+    here = pathlib.Path.cwd()
+    clone = next((p for p in (here, *here.parents) if (p / "ddpg_jax" / "__init__.py").is_file()), None)
+    source = str(clone) if clone else os.environ.get("DDPG_JAX_REPOSITORY")
+    if not source:
+        raise SystemExit("ddpg_jax is not installed and this notebook is not in a clone of it: set "
+                         "os.environ['DDPG_JAX_REPOSITORY'] = 'git+https://<host>/<owner>/ddpg-jax' and run this cell again")
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", source], check=True)
 
 import jax
 backend = jax.default_backend()
@@ -241,6 +246,10 @@ def build(name: str):
     nb = new_notebook(cells=NOTEBOOKS[name]())
     for i, cell in enumerate(nb.cells):  # stable ids: rebuilding an unchanged notebook changes nothing
         cell.id = f"cell-{i}"
+        if cell.cell_type == "code" and cell.source == INSTALL:
+            # Its output (jax's version, the devices) does not depend on how it installs: a new
+            # install line keeps the card a committed run printed.
+            cell.metadata["tags"] = ["keeps-outputs"]
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nb.metadata["accelerator"] = "GPU"
     return nb
@@ -250,6 +259,23 @@ def _same_sources(path: Path, nb) -> bool:
     if not path.is_file():
         return False
     return [c.source for c in nbformat.read(path, as_version=4).cells] == [c.source for c in nb.cells]
+
+
+def _carry_outputs(path: Path, nb) -> None:
+    """Into ``nb``, the committed run's outputs of every code cell whose source is unchanged, and
+    of the cells tagged ``keeps-outputs`` (the install cell) whatever their source: rebuilding
+    after an edit keeps the rest of a real run's outputs."""
+    if not path.is_file():
+        return
+    old = nbformat.read(path, as_version=4).cells
+    if len(old) != len(nb.cells):
+        return  # cells added or removed: the old outputs no longer line up
+    for before, cell in zip(old, nb.cells):
+        if cell.cell_type == "code" and before.cell_type == "code" and (
+                before.source == cell.source or "keeps-outputs" in cell.metadata.get("tags", [])):
+            cell.outputs, cell.execution_count = before.outputs, before.execution_count
+            if "execution" in before.metadata:  # when the run executed it
+                cell.metadata["execution"] = before.metadata["execution"]
 
 
 def main(argv=None):
@@ -263,6 +289,8 @@ def main(argv=None):
         nb = build(name)
         if not args.execute and _same_sources(HERE / name, nb):
             continue  # keeps the outputs of the last real run
+        if not args.execute:
+            _carry_outputs(HERE / name, nb)
         if args.execute:
             from nbclient import NotebookClient
 
