@@ -47,7 +47,10 @@ names what is different, so a model it accepts is simulated as MuJoCo simulates 
 ``tests/test_swimmer.py`` checks that against ``mujoco.mj_step`` and Gymnasium.
 
 The functions work elementwise on arrays of any batch shape (``qpos[..., nq]``), so they
-vmap, and in float32 or float64 as their inputs are.
+vmap, and in float32 or float64 as their inputs are. :func:`step_kernel` takes the same
+inputs, but runs only on an NVIDIA GPU of compute capability 8.0 or newer with a jax whose
+Pallas has its Triton backend (:func:`kernel_unavailable_reason`), or in Pallas'
+interpreter when asked (``interpret=True``, for tests).
 """
 
 from __future__ import annotations

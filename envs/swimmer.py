@@ -18,15 +18,21 @@ Physics
 The model is ``envs/assets/swimmer.xml``, Gymnasium's file vendored unmodified: RK4, fluid
 forces (``density=4000``, ``viscosity=0.1``, the default *inertia-box* model, which is
 what makes the swimmer swim), two motor hinges limited to +-100 degrees. ``physics``
-picks the engine that steps it; everything else (reset, reward, observation, info, the
-gymnax and Brax faces) is shared.
+picks the program that steps it (``Config(physics=...)``, ``envs.make(..., physics=...)``);
+everything else (reset, reward, observation, info, the gymnax and Brax faces) is shared.
 
-* ``"closed_form"`` (the default): :mod:`envs.planar_chain`, MuJoCo's equations for this
-  planar chain written out in scalar arithmetic, every constant read from the compiled
-  ``MjModel``, the joint limits solved exactly. A whole env step is a few fused kernels,
-  so a Swimmer costs about what a MountainCar costs. The state is :class:`ChainData`
-  (``qpos``, ``qvel``). Its models are the planar chains that
-  :func:`envs.planar_chain.validate_chain_model` accepts.
+* ``"closed_form"``: :mod:`envs.planar_chain`, MuJoCo's equations for this planar chain
+  written out in scalar arithmetic, every constant read from the compiled ``MjModel``, the
+  joint limits solved exactly, compiled by XLA. On a CPU a Swimmer then costs about what a
+  MountainCar costs; on a GPU XLA splits its env step into over a thousand small kernels,
+  so there it is launch-bound. The state is :class:`ChainData` (``qpos``, ``qvel``). Its
+  models are the planar chains that :func:`envs.planar_chain.validate_chain_model` accepts.
+* ``"kernel"``: the same closed form, the same state, as one Pallas (Triton) kernel per
+  env step (:func:`envs.planar_chain.step_kernel`): for NVIDIA GPUs of compute capability
+  8.0 or newer.
+* ``"auto"`` (the default): the kernel on a GPU where it compiles and matches the XLA
+  program, the XLA closed form everywhere else (:func:`resolve_physics`; a GPU that cannot
+  run the kernel gets one warning).
 * ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
   is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
   ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
