@@ -1,0 +1,218 @@
+"""Population-based training: the population searches its hyperparameters while it trains.
+
+Jaderberg et al. (2017), "Population Based Training of Neural Networks", as the report's
+hand search would have done it: every ``interval`` environment steps (a multiple of the
+chunk, ``eval_every``) each member's *fitness* is its in-JAX evaluation return averaged
+over its last ``fitness_window`` evaluations; then
+
+1. **exploit** (truncation selection): the bottom ``fraction`` of the members, by fitness,
+   each take a copy of a member drawn uniformly from the top ``fraction``: its networks,
+   their targets and optimiser states, its noise and environment states and, unless
+   ``copy_buffer=False``, its replay buffer (everything in its ``MemberState`` but its
+   PRNG key, which is forked so that the copy does not replay its parent's noise);
+2. **explore**: each copied member's explored fields are its parent's values perturbed:
+   multiplied by one of the ``factors`` (:class:`Perturb`, x0.8 or x1.2 by default), or
+   with a probability drawn afresh from the field's range (:class:`Resample`), then
+   clipped to the field's bounds.
+
+A member that diverged (non-finite losses or parameters) has fitness -inf: it is the
+first to be replaced, and never a parent.
+
+Where things happen: the decisions (ranks, parents, new values) are a few numbers per
+member, made on the host from the evaluation records with a seeded ``numpy`` generator
+whose state the checkpoint keeps; the copy is one jitted gather over the population's
+state on the device (:func:`copy_members`), so no replay buffer ever leaves it, and it
+works on a population sharded over devices. A population run in slices (more members
+than fit at once) runs PBT within each slice: a slice is its own population.
+
+:func:`exploit_and_explore` is pure over numpy arrays, and :func:`copy_members` over the
+trainer's state; the driver calls them between chunks (never inside the compiled scan).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Mapping, NamedTuple, Union
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ddpg_jax.config import SWEEPABLE_FIELDS, Config, ConfigError, check_field_name
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturb:
+    """Explore a field by multiplying its parent's value by one of ``factors`` (drawn uniformly), clipped to [low, high]."""
+
+    low: float  # the field's smallest explored value
+    high: float  # its largest
+    factors: tuple = (0.8, 1.2)  # Jaderberg et al.'s
+
+
+@dataclasses.dataclass(frozen=True)
+class Resample:
+    """With ``probability``, draw the field afresh in [low, high] (log-uniformly if ``log``); else perturb it as :class:`Perturb`."""
+
+    low: float
+    high: float
+    probability: float = 0.25
+    log: bool = False  # log-uniform: for learning rates and other scales
+    factors: tuple = (0.8, 1.2)
+
+
+Explore = Union[Perturb, Resample]
+
+
+@dataclasses.dataclass(frozen=True)
+class PBT:
+    """The ``pbt`` block of a config file: when and how the population exploits and explores."""
+
+    interval: int  # environment steps between exploit steps: a multiple of eval_every, less than total_steps
+    explore: Mapping[str, Explore]  # sweepable field -> how it is explored
+    fraction: float = 0.25  # of the members replaced at each exploit step (the bottom), by copies of the top as many
+    fitness_window: int = 1  # a member's fitness: its mean in-JAX evaluation return over its last this many evaluations
+    copy_buffer: bool = True  # a replaced member takes its parent's replay buffer (False: keeps its own)
+    seed: int = 0  # of the exploit/explore decisions (the members' own seeds are the population's)
+
+    def to_json(self) -> dict:
+        explore = {name: {"kind": type(e).__name__, **dataclasses.asdict(e)} for name, e in self.explore.items()}
+        return {**dataclasses.asdict(self), "explore": explore}
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> "PBT":
+        kinds = {"Perturb": Perturb, "Resample": Resample}
+        explore = {}
+        for name, e in d["explore"].items():
+            e = dict(e)
+            kind = kinds[e.pop("kind")]
+            explore[name] = kind(**{k: tuple(v) if k == "factors" else v for k, v in e.items()})
+        return cls(**{**d, "explore": explore})
+
+
+def validate(pbt, config: Config, swept: tuple = ()) -> None:
+    """Raise :class:`ConfigError` (one line) for a ``pbt`` block that cannot run with ``config``."""
+    if not isinstance(pbt, PBT):
+        raise ConfigError(f"`pbt` must be a ddpg_jax.pbt.PBT(...), got {type(pbt).__name__}")
+    if isinstance(pbt.interval, bool) or not isinstance(pbt.interval, int) or pbt.interval <= 0:
+        raise ConfigError(f"pbt.interval must be a positive integer of environment steps, got {pbt.interval!r}")
+    if pbt.interval % config.eval_every:
+        raise ConfigError(f"pbt.interval={pbt.interval} must be a multiple of eval_every={config.eval_every} (exploit steps fall between chunks)")
+    if pbt.interval >= config.total_steps:
+        raise ConfigError(f"pbt.interval={pbt.interval} leaves no exploit step before total_steps={config.total_steps}")
+    if isinstance(pbt.fraction, bool) or not isinstance(pbt.fraction, (int, float)) or not 0 <= pbt.fraction <= 0.5:
+        raise ConfigError(f"pbt.fraction must be in [0, 0.5] (the bottom part copies the top part as large), got {pbt.fraction!r}")
+    if isinstance(pbt.fitness_window, bool) or not isinstance(pbt.fitness_window, int) or pbt.fitness_window < 1:
+        raise ConfigError(f"pbt.fitness_window must be a positive integer of evaluations, got {pbt.fitness_window!r}")
+    if not isinstance(pbt.copy_buffer, bool):
+        raise ConfigError(f"pbt.copy_buffer must be True or False, got {pbt.copy_buffer!r}")
+    if isinstance(pbt.seed, bool) or not isinstance(pbt.seed, int) or not 0 <= pbt.seed < 2**32:
+        raise ConfigError(f"pbt.seed must be an integer in [0, 2**32), got {pbt.seed!r}")
+    if not isinstance(pbt.explore, Mapping) or not pbt.explore:
+        raise ConfigError("pbt.explore must map at least one sweepable field to Perturb(...) or Resample(...)")
+    for name, rule in pbt.explore.items():
+        check_field_name(name)
+        if name not in SWEEPABLE_FIELDS:
+            raise ConfigError(f"pbt.explore[{name!r}]: {name} is a static field; PBT explores sweepable fields only")
+        if not isinstance(rule, (Perturb, Resample)):
+            raise ConfigError(f"pbt.explore[{name!r}] must be Perturb(low, high) or Resample(low, high), got {rule!r}")
+        _validate_rule(name, rule, config)
+
+
+def _validate_rule(name: str, rule, config: Config) -> None:
+    where = f"pbt.explore[{name!r}]"
+    for bound in ("low", "high"):
+        value = getattr(rule, bound)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{where}.{bound} must be a finite number, got {value!r}")
+        try:
+            config.replace(**{name: float(value)})  # each bound must be a valid value of the field itself
+        except ConfigError as e:
+            raise ConfigError(f"{where}.{bound}={value!r} is not a valid {name}: {e}") from None
+    if not rule.low < rule.high:
+        raise ConfigError(f"{where}: low={rule.low!r} must be below high={rule.high!r}")
+    factors = rule.factors
+    if not isinstance(factors, tuple) or not factors or any(
+            isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0) for f in factors):
+        raise ConfigError(f"{where}.factors must be a non-empty tuple of positive numbers, got {factors!r}")
+    if isinstance(rule, Resample):
+        if isinstance(rule.probability, bool) or not isinstance(rule.probability, (int, float)) or not 0 <= rule.probability <= 1:
+            raise ConfigError(f"{where}.probability must be in [0, 1], got {rule.probability!r}")
+        if rule.log and rule.low <= 0:
+            raise ConfigError(f"{where}: log=True needs low > 0, got low={rule.low!r}")
+    # The starting values may lie outside [low, high]: a member's first copy clips them in.
+
+
+class Decision(NamedTuple):
+    """One exploit step over the ``n`` real members of a slice."""
+
+    parent: np.ndarray  # [n] int: each member's parent (itself if it was kept)
+    replaced: np.ndarray  # [n] bool
+    fitness: np.ndarray  # [n] float64 (-inf: diverged or never evaluated)
+    hparams: dict  # field -> [n] float32: every sweepable field after the step
+
+
+def fitness(returns: np.ndarray, window: int, diverged: np.ndarray) -> np.ndarray:
+    """``[n]``: the mean of each member's last ``window`` evaluation returns (``returns`` [n, evaluations]); -inf where diverged."""
+    recent = np.asarray(returns, np.float64)[:, -window:]
+    with np.errstate(invalid="ignore"):
+        value = np.nanmean(recent, axis=1) if recent.shape[1] else np.full(recent.shape[0], -np.inf)
+    value = np.where(np.isfinite(value) & ~np.asarray(diverged, bool), value, -np.inf)
+    return value
+
+
+def exploit_and_explore(rng: np.random.Generator, member_fitness: np.ndarray, hparams: Mapping[str, np.ndarray],
+                        pbt: PBT) -> Decision:
+    """Truncation selection and perturbation over one slice's real members (see the module docstring).
+
+    Ties in fitness are broken by member index (the lower index ranks higher), so a decision
+    depends only on the fitness values and ``rng``."""
+    n = member_fitness.shape[0]
+    count = int(math.floor(pbt.fraction * n))
+    parent = np.arange(n)
+    replaced = np.zeros(n, bool)
+    new = {name: np.asarray(v, np.float32).copy() for name, v in hparams.items()}
+    if count == 0:
+        return Decision(parent, replaced, member_fitness, new)
+    order = np.lexsort((np.arange(n), -member_fitness))  # best first; equal fitness: lower index first
+    top, bottom = order[:count], order[n - count:]
+    for child in bottom:
+        p = int(rng.choice(top))
+        parent[child], replaced[child] = p, True
+        for name, rule in pbt.explore.items():
+            new[name][child] = explore_value(rng, float(new[name][p]), rule)
+        for name in hparams:
+            if name not in pbt.explore:
+                new[name][child] = new[name][p]  # the parent's hyperparameters come with its state
+    return Decision(parent, replaced, member_fitness, new)
+
+
+def explore_value(rng: np.random.Generator, value: float, rule) -> np.float32:
+    """The parent's ``value`` explored by ``rule``, within [low, high], as the float32 the program will use."""
+    if isinstance(rule, Resample) and rng.uniform() < rule.probability:
+        if rule.log:
+            fresh = math.exp(rng.uniform(math.log(rule.low), math.log(rule.high)))
+        else:
+            fresh = rng.uniform(rule.low, rule.high)
+        out = fresh
+    else:
+        out = value * float(rule.factors[int(rng.integers(len(rule.factors)))])
+    # clip in float32: the bounds as float32, so that the stored value is within them exactly
+    return np.clip(np.float32(out), np.float32(rule.low), np.float32(rule.high))
+
+
+def copy_members(members, parent: jax.Array, copy_buffer: bool, step: jax.Array):
+    """Every member's state replaced by its parent's (``parent[i] == i``: kept as it is).
+
+    ``members`` is a population's ``MemberState`` (leading member axis); ``parent`` [P] int32.
+    A copied member's key is its parent's, folded with the exploit ``step`` and its own
+    index, so that it explores its own noise from there; with ``copy_buffer=False`` its replay
+    buffer stays its own. A member kept is bit for bit what it was."""
+    index = jnp.arange(parent.shape[0], dtype=parent.dtype)
+    copied = jax.tree.map(lambda x: jnp.take(x, parent, axis=0), members)
+    if not copy_buffer:
+        copied = copied._replace(buffer=members.buffer)
+    forked = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, step), i))(copied.key, index)
+    kept = (parent == index).reshape((-1,) + (1,) * (forked.ndim - 1))
+    return copied._replace(key=jnp.where(kept, members.key, forked))

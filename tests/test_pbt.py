@@ -1,0 +1,110 @@
+"""Population-based training (``ddpg_jax.pbt``): its decisions, its copy on the device, its checks."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ddpg_jax import Config, make_population, make_train, member_keys
+from ddpg_jax.config import SWEEPABLE_FIELDS, ConfigError
+from ddpg_jax.pbt import PBT, Perturb, Resample, copy_members, exploit_and_explore, explore_value, fitness, validate
+
+CONFIG = Config(total_steps=400, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=200, learning_starts=32,
+                eval_episodes=1, max_episode_steps=50)
+EXPLORE = {"ou_theta": Perturb(low=0.05, high=1.0), "actor_lr": Resample(low=1e-5, high=1e-2, probability=0.5, log=True)}
+
+
+def hparams_of(n: int) -> dict:
+    population = make_population(CONFIG, {"ou_theta": list(np.linspace(0.1, 0.9, n))})
+    return {name: np.asarray(getattr(population.hparams, name)) for name in SWEEPABLE_FIELDS}
+
+
+def test_truncation_selection_replaces_the_bottom_with_copies_of_the_top():
+    pbt = PBT(interval=100, explore=EXPLORE, fraction=0.25)
+    score = np.array([5.0, 1.0, 7.0, -np.inf, 3.0, 8.0, 2.0, 6.0])  # member 3 diverged
+    hp = hparams_of(8)
+    decision = exploit_and_explore(np.random.default_rng(0), score, hp, pbt)
+    assert sorted(np.flatnonzero(decision.replaced)) == [1, 3]  # the two worst, the diverged one among them
+    assert set(decision.parent[[1, 3]]) <= {5, 2}  # each copies one of the two best
+    kept = ~decision.replaced
+    assert np.array_equal(decision.parent[kept], np.flatnonzero(kept))
+    for name in SWEEPABLE_FIELDS:
+        assert np.array_equal(decision.hparams[name][kept], hp[name][kept])  # the kept members keep their values
+        if name not in EXPLORE:  # a copy takes its parent's other hyperparameters with its state
+            assert np.array_equal(decision.hparams[name][[1, 3]], hp[name][decision.parent[[1, 3]]])
+
+
+def test_explored_values_stay_within_their_bounds():
+    rng = np.random.default_rng(1)
+    perturb, resample = Perturb(low=0.1, high=0.3, factors=(0.5, 3.0)), Resample(low=1e-4, high=1e-2, probability=0.7, log=True)
+    got = np.array([explore_value(rng, v, perturb) for v in rng.uniform(0.0, 1.0, 2000)])
+    assert got.dtype == np.float32 and np.all((got >= np.float32(0.1)) & (got <= np.float32(0.3)))
+    assert np.any(got == np.float32(0.1)) and np.any(got == np.float32(0.3)) and np.any((got > 0.1) & (got < 0.3))
+    got = np.array([explore_value(rng, 1e-3, resample) for _ in range(2000)])
+    assert np.all((got >= np.float32(1e-4)) & (got <= np.float32(1e-2)))
+    fresh = got[~np.isin(got, np.float32([8e-4, 1.2e-3]))]  # not a perturbation of 1e-3
+    assert 0.6 < len(fresh) / len(got) < 0.8  # drawn afresh with probability 0.7 (a few perturbations may coincide)
+    assert 0.4 < np.mean(np.log10(fresh) < -3) < 0.6  # log-uniform: half below the middle decade's 1e-3
+
+
+def test_fraction_zero_changes_nothing():
+    hp = hparams_of(6)
+    decision = exploit_and_explore(np.random.default_rng(0), np.arange(6.0), hp, PBT(interval=100, explore=EXPLORE, fraction=0.0))
+    assert not decision.replaced.any() and np.array_equal(decision.parent, np.arange(6))
+    assert all(np.array_equal(decision.hparams[k], hp[k]) for k in hp)
+
+
+def test_fitness_is_the_mean_of_the_last_evaluations_and_minus_inf_when_diverged():
+    returns = np.array([[1.0, 2.0, 3.0], [4.0, np.nan, 6.0], [7.0, 8.0, 9.0]])
+    np.testing.assert_array_equal(fitness(returns, 2, np.array([False, False, True])), [2.5, 6.0, -np.inf])
+    np.testing.assert_array_equal(fitness(returns, 1, np.zeros(3, bool)), [3.0, 6.0, 9.0])
+
+
+def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
+    trainer = make_train(CONFIG)
+    population = make_population(CONFIG, seeds=4)
+    state = trainer.init(member_keys(population.seeds), population.hparams)
+    state, _ = trainer.chunk(state, population.hparams)  # buffers, optimisers and noise with something in them
+    parent = jnp.array([0, 0, 2, 1], jnp.int32)
+    for copy_buffer in (True, False):
+        copied = jax.jit(copy_members, static_argnums=2)(state.members, parent, copy_buffer, jnp.int32(100))
+        for child, p in enumerate(np.asarray(parent)):
+            take = lambda tree, i: jax.tree.map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
+            got, want, own = take(copied, child), take(state.members, p), take(state.members, child)
+            for field in got._fields:
+                expected = own if (field == "buffer" and not copy_buffer) or (field == "key" and p == child) else want
+                if field == "key" and p != child:  # forked: its own noise from here on, not its parent's replayed
+                    assert not np.array_equal(got.key, want.key)
+                    continue
+                for a, b in zip(jax.tree.leaves(getattr(got, field)), jax.tree.leaves(getattr(expected, field))):
+                    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(interval=150), "multiple of eval_every"),
+    (dict(interval=400), "no exploit step"),
+    (dict(fraction=0.6), "fraction must be in"),
+    (dict(fitness_window=0), "fitness_window"),
+    (dict(explore={}), "at least one sweepable field"),
+    (dict(explore={"hidden_sizes": Perturb(1, 2)}), "static field"),
+    (dict(explore={"ou_thetta": Perturb(0.1, 0.2)}), "did you mean 'ou_theta'"),
+    (dict(explore={"ou_theta": Perturb(0.5, 0.2)}), "must be below"),
+    (dict(explore={"ou_theta": Perturb(0.1, 3.0)}), "is not a valid ou_theta"),
+    (dict(explore={"ou_theta": Perturb(0.1, 0.5, factors=())}), "factors"),
+    (dict(explore={"ou_max_sigma": Resample(0.0, 1.0, log=True)}), "log=True needs low > 0"),
+    (dict(explore={"actor_lr": Resample(1e-5, 1e-2, probability=2.0)}), "probability"),
+    (dict(explore={"ou_theta": (0.1, 0.5)}), "must be Perturb"),
+])
+def test_a_bad_pbt_block_is_one_line(change, message):
+    pbt = PBT(**{**dict(interval=200, explore=EXPLORE), **change})
+    with pytest.raises(ConfigError, match=message) as info:
+        validate(pbt, CONFIG)
+    assert "\n" not in str(info.value)
+
+
+def test_the_block_round_trips_through_json():
+    pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=3, copy_buffer=False, seed=7)
+    validate(pbt, CONFIG)
+    assert PBT.from_json(pbt.to_json()) == pbt
