@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -36,6 +37,11 @@ PARAMS_DIR = "params"
 FORMAT_VERSION = 1
 _META_KEY = "__meta__"
 _TMP_SUFFIX = ".tmp"
+RUN_DIR_PATTERNS = (  # what this module writes into a run directory (see run_dir.RUN_ENTRIES)
+    re.escape(CHECKPOINT_FILE), re.escape(PARAMS_DIR),
+    rf"{re.escape(PARAMS_DIR)}\.orbax-checkpoint-tmp-\d+",  # orbax's, while params/ is written
+    rf"\..+{re.escape(_TMP_SUFFIX)}",  # write_atomic's temporaries, left by interrupted writes
+)
 
 
 class CheckpointError(RuntimeError):

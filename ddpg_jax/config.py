@@ -121,7 +121,7 @@ class Config:
     batch_size: int = _static(128, "minibatch size of each update", _positive)
     buffer_size: int = _static(50_000, "replay buffer capacity in transitions", _positive)
     noise: str = _static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", _one_of(NOISE_KINDS))
-    members_per_chunk: int = _static(
+    members_per_slice: int = _static(
         0, "train at most this many members at once (0: all; the command line: as many as fit the device); larger populations run in slices",
         _non_negative)
 

@@ -11,7 +11,7 @@ environment steps, and between two calls (never inside one) it
    atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly;
 3. calls ``progress_fn(step, metrics)`` (the Brax contract).
 
-A population larger than ``config.members_per_chunk`` runs in *slices* of that many
+A population larger than ``config.members_per_slice`` runs in *slices* of that many
 members, one after the other. The last slice is padded (its last member repeated) to
 the same size, so that every slice reuses one compile; padding is dropped from the
 results. Members never interact: a member's results depend on its seed and
@@ -35,6 +35,7 @@ import jax
 import numpy as np
 
 from ddpg_jax import checkpoint as ckpt
+from ddpg_jax import renamed
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
 from ddpg_jax.population import Population
 from ddpg_jax.sharding import is_writer, make_mesh, pad_members, shard_trainer, to_host
@@ -52,7 +53,7 @@ EVAL_COLUMNS = {"member": np.int32, "step": np.int64, "eval_episode": np.int32, 
 LOSS_KEYS = {"member": np.int32, "step": np.int64}  # then one float32 column per field of the algorithm's metrics
 # One row per diverged member: the step of its first non-finite loss (or parameters).
 DIVERGENCE_COLUMNS = {"member": np.int32, "step": np.int64}
-BEST_POLICY = "best_actor"  # the saved copy of each member's policy network at its best in-JAX evaluation
+BEST_ACTOR = "best_actor"  # params/'s copy of each member's acting network at its best in-JAX evaluation (the name old runs have)
 
 
 def tables(metrics: type) -> dict[str, dict]:
@@ -69,7 +70,7 @@ class RunResult:
     ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
     columns (see :func:`tables`); ``params`` maps the algorithm's ``networks`` to param
     trees with a leading member axis, in population order, plus ``best_actor`` (each
-    member's policy at its best in-JAX evaluation). ``divergence`` has one row per member
+    member's actor at its best in-JAX evaluation). ``divergence`` has one row per member
     whose losses or parameters became non-finite, with the step it happened at. ``timings`` are wall-clock seconds of
     this call: ``chunks`` (device work, the first chunk's compile included),
     ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
@@ -134,20 +135,20 @@ class Records:
 
 
 # --------------------------------------------------------------------------- member slices
-def slice_size(population_size: int, members_per_chunk: int) -> int:
-    """Real members per slice: ``members_per_chunk``, or everyone when it is 0 or larger."""
-    return population_size if members_per_chunk <= 0 else min(members_per_chunk, population_size)
+def slice_size(population_size: int, members_per_slice: int) -> int:
+    """Real members per slice: ``members_per_slice``, or everyone when it is 0 or larger (the memory plan's rule too)."""
+    return population_size if members_per_slice <= 0 else min(members_per_slice, population_size)
 
 
-def member_slices(population_size: int, members_per_chunk: int, multiple: int = 1) -> list[tuple[np.ndarray, int]]:
+def member_slices(population_size: int, members_per_slice: int, multiple: int = 1) -> list[tuple[np.ndarray, int]]:
     """``(member indices padded to the slice size, number of real members)`` per slice.
 
-    ``members_per_chunk=0`` (or a value >= the population) means one slice of everyone.
+    ``members_per_slice=0`` (or a value >= the population) means one slice of everyone.
     Every slice is padded (repeating its last member) to one size, a multiple of
     ``multiple`` (the device count, so that a slice shards evenly), so all slices share
     one compile.
     """
-    size = slice_size(population_size, members_per_chunk)
+    size = slice_size(population_size, members_per_slice)
     padded_size = -(-size // multiple) * multiple
     slices = []
     for start in range(0, population_size, size):
@@ -214,13 +215,13 @@ def chunk_summary(rows: Mapping[str, Mapping[str, np.ndarray]], diverged=()) -> 
 
 
 def final_params(state, networks: Sequence[str]) -> dict:
-    """The saved ``networks`` and the best-evaluation policy of every member of a slice, as host arrays."""
+    """The saved ``networks`` and the best-evaluation actor of every member of a slice, as host arrays."""
     return {name: jax.tree.map(np.array, to_host(tree)) for name, tree in _param_trees(state, networks).items()}
 
 
 def _param_trees(state, networks: Sequence[str]) -> dict:
     agent = state.members.agent
-    return {**{name: getattr(agent, name) for name in networks}, BEST_POLICY: state.members.best_actor}
+    return {**{name: getattr(agent, name) for name in networks}, BEST_ACTOR: state.members.best_actor}
 
 
 # --------------------------------------------------------------------------- checkpoints
@@ -287,12 +288,12 @@ def _save(directory, position: _Position, fingerprint: dict, num_slices: int, nu
 
 
 def _with_later_defaults(meta: dict) -> dict:
-    """A checkpoint's fingerprint with the config fields added since it was written at their defaults.
+    """A checkpoint's fingerprint with its config's fields under their current names, and those added since at their defaults.
 
     A field a checkpoint predates could not be swept either, so every member had its
     default; a checkpoint of this version is returned as it is.
     """
-    config = {**Config().to_dict(), **meta.get("config", {})}
+    config = {**Config().to_dict(), **renamed.migrate_config(meta.get("config", {}))}
     members = len(meta.get("seeds", []))
     defaults = {name: [float(np.float32(config[name]))] * members for name in SWEEPABLE_FIELDS}
     return {**meta, "config": config, "hparams": {**defaults, **meta.get("hparams", {})}}
@@ -414,85 +415,140 @@ def run_population(
     devices = jax.devices() if devices is None else list(devices)
     if len(devices) > 1:  # members are independent: split each slice over the devices
         trainer = shard_trainer(trainer, make_mesh(devices))
-    slices = member_slices(population.size, config.members_per_chunk, multiple=len(devices))
-    fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_chunk))
+    slices = member_slices(population.size, config.members_per_slice, multiple=len(devices))
+    fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_slice))
+    position = _restore(checkpoint_dir, fingerprint, trainer, population, slices)
+    if started_fn is not None:
+        started_fn()
+    loop = _ChunkLoop(config, population, trainer, slices, position, checkpoint_dir, checkpoint_every, fingerprint)
+    while not loop.finished:
+        loop.train_slice(progress_fn, stop_fn)
+    return loop.result()
+
+
+def _restore(checkpoint_dir, fingerprint: dict, trainer: Trainer, population: Population, slices) -> _Position:
+    """Where the run is: the checkpoint's position if ``checkpoint_dir`` holds one of this run, else its start."""
+    schema = tables(trainer.algorithm.metrics)
+    if checkpoint_dir is None:
+        return _Position(Records(schema))
     first = population.select(slices[0][0])
     state_template = jax.eval_shape(trainer.init, member_keys(first.seeds), first.hparams)
     params_template = _param_trees(state_template, trainer.algorithm.networks)
-    schema = tables(trainer.algorithm.metrics)
+    return _load(checkpoint_dir, fingerprint, state_template, params_template, slices, schema) or _Position(Records(schema))
 
-    position = None
-    if checkpoint_dir is not None:
-        position = _load(checkpoint_dir, fingerprint, state_template, params_template, slices, schema)
-    position = position or _Position(Records(schema))
-    if started_fn is not None:
-        started_fn()
 
-    diverged = set(position.records.table("divergence")["member"].tolist())  # members already reported
-    timings = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
-    started = time.perf_counter()
-    steps = {"agent_steps_start": _agent_steps_done(slices, position, config), "agent_steps_total": population.size * config.total_steps}
-    agent_steps = steps["agent_steps_start"]
+class _CallTimings:
+    """Wall-clock seconds of one call of :func:`run_population` (see :class:`RunResult`), and its agent-steps so far."""
 
-    while position.slice < len(slices):
-        slice_index = position.slice
-        members, n_real = slices[slice_index]
-        sub = population.select(members)
-        state = position.state if position.state is not None else trainer.init(member_keys(sub.seeds), sub.hparams)
-        for chunk_index in range(position.chunks_done, config.num_chunks):
-            t0 = time.perf_counter()
-            state, metrics = trainer.chunk(state, sub.hparams)  # donates the previous state
-            rows = chunk_records(metrics, members, n_real, chunk_index, config)  # waits for the device
-            new = ~np.isin(rows["divergence"]["member"], list(diverged))  # a diverged member stays so: its first step is kept
-            rows["divergence"] = {c: v[new] for c, v in rows["divergence"].items()}
-            diverged.update(rows["divergence"]["member"].tolist())
-            seconds = time.perf_counter() - t0
-            timings["chunks"] += seconds
-            timings["first_chunk"] = seconds if math.isnan(timings["first_chunk"]) else timings["first_chunk"]
-            for table, columns in rows.items():
-                position.records.add(table, columns)
-            agent_steps += n_real * config.eval_every
+    def __init__(self, agent_steps_start: int):
+        self.seconds = {"chunks": 0.0, "first_chunk": math.nan, "checkpoint": 0.0, "progress": 0.0}
+        self.started = time.perf_counter()
+        self.agent_steps_start = self.agent_steps = agent_steps_start
 
-            done = chunk_index + 1
-            if done == config.num_chunks:  # close the slice before its checkpoint, so that the checkpoint says so
-                params = final_params(state, trainer.algorithm.networks)
-                position.done_params.append(jax.tree.map(lambda x: x[:n_real], params))  # noqa: B023 (mapped at once)
-                position.slice, position.chunks_done, position.state = slice_index + 1, 0, None
-            else:
-                position.chunks_done, position.state = done, state
+    def chunk(self, seconds: float, agent_steps: int) -> None:
+        self.seconds["chunks"] += seconds
+        if math.isnan(self.seconds["first_chunk"]):
+            self.seconds["first_chunk"] = seconds
+        self.agent_steps += agent_steps
 
-            stop = stop_fn is not None and position.slice < len(slices) and stop_fn()
-            due = stop or position.chunks_done == 0 or (slice_index * config.num_chunks + done) % checkpoint_every == 0
-            if checkpoint_dir is not None and is_writer() and due:
-                t1 = time.perf_counter()
-                so_far = {**timings, "total": time.perf_counter() - started, "agent_steps_trained": agent_steps - steps["agent_steps_start"]}
-                _save(checkpoint_dir, position, fingerprint, len(slices), config.num_chunks, n_real, so_far)
-                timings["checkpoint"] += time.perf_counter() - t1
+    def add(self, what: str, since: float) -> None:
+        self.seconds[what] += time.perf_counter() - since
+
+    def so_far(self) -> dict:
+        return {**self.seconds, "total": time.perf_counter() - self.started, "agent_steps_trained": self.agent_steps - self.agent_steps_start}
+
+
+class _ChunkLoop:
+    """The chunks of one call of :func:`run_population`, from ``position`` on: train, keep the rows, checkpoint, report."""
+
+    def __init__(self, config: Config, population: Population, trainer: Trainer, slices, position: _Position,
+                 checkpoint_dir, checkpoint_every: int, fingerprint: dict):
+        self.config, self.population, self.trainer, self.slices, self.position = config, population, trainer, slices, position
+        self.checkpoint_dir = checkpoint_dir if is_writer() else None  # in a multi-host run, process 0 writes; the others only compute
+        self.checkpoint_every, self.fingerprint = checkpoint_every, fingerprint
+        self.diverged = set(position.records.table("divergence")["member"].tolist())  # members reported so far, before a resume too
+        self.timings = _CallTimings(_agent_steps_done(slices, position, config))
+
+    @property
+    def finished(self) -> bool:
+        return self.position.slice == len(self.slices)
+
+    def train_slice(self, progress_fn: ProgressFn | None, stop_fn: Callable[[], bool] | None) -> None:
+        """The current slice's remaining chunks. Raises ``KeyboardInterrupt`` when ``stop_fn`` asks, after that chunk's checkpoint."""
+        slice_index = self.position.slice
+        members, n_real = self.slices[slice_index]
+        sub = self.population.select(members)
+        state = self.position.state if self.position.state is not None else self.trainer.init(member_keys(sub.seeds), sub.hparams)
+        for chunk_index in range(self.position.chunks_done, self.config.num_chunks):
+            started = time.perf_counter()
+            state, metrics = self.trainer.chunk(state, sub.hparams)  # donates the previous state
+            rows = self._only_first_divergence(chunk_records(metrics, members, n_real, chunk_index, self.config))  # waits for the device
+            seconds = time.perf_counter() - started
+            self.timings.chunk(seconds, n_real * self.config.eval_every)
+            self._advance(state, rows, n_real, chunk_index + 1)
+            stop = stop_fn is not None and not self.finished and stop_fn()
+            if stop or self._checkpoint_due(slice_index * self.config.num_chunks + chunk_index + 1):
+                self._checkpoint(n_real)
             if progress_fn is not None:
-                t1 = time.perf_counter()
-                progress_fn(agent_steps, {
-                    "env_steps": done * config.eval_every, "env_steps_total": config.total_steps,
-                    "agent_steps": agent_steps, **steps,
-                    "slice": slice_index, "num_slices": len(slices), "members": n_real,
-                    "diverged": len(diverged), "diverged_members": sorted(diverged), "members_total": population.size,
-                    **chunk_summary(rows, diverged), "records": rows,
-                    "time/chunk_seconds": seconds,
-                    "time/env_steps_per_second": config.eval_every / seconds,
-                    "time/agent_steps_per_second": n_real * config.eval_every / seconds,
-                })  # fmt: skip
-                timings["progress"] += time.perf_counter() - t1
+                self._report(progress_fn, rows, slice_index, n_real, chunk_index + 1, seconds)
             if stop:
                 raise KeyboardInterrupt("stop_fn asked to stop")
 
-    timings["total"] = time.perf_counter() - started
-    timings["agent_steps_trained"] = agent_steps - steps["agent_steps_start"]
-    timings["run"] = run_timings([*position.earlier_calls, dict(timings)])
-    records = position.records
-    return RunResult(
-        episodes=records.table("episodes"),
-        evaluations=records.table("evaluations"),
-        losses=records.table("losses"),
-        params=_concat_params(position.done_params),
-        timings=timings,
-        divergence=records.table("divergence"),
-    )
+    def _only_first_divergence(self, rows: dict) -> dict:
+        """``rows`` with divergence rows only for members not reported before: a diverged member stays so, its first step is kept."""
+        divergence = rows["divergence"]
+        new = ~np.isin(divergence["member"], list(self.diverged))
+        rows["divergence"] = {c: v[new] for c, v in divergence.items()}
+        self.diverged.update(rows["divergence"]["member"].tolist())
+        return rows
+
+    def _advance(self, state, rows: dict, n_real: int, chunks_done: int) -> None:
+        """Keep the chunk's rows and move past the chunk. A slice's last chunk closes it (its final params kept, its state
+        dropped) before the checkpoint, so that the checkpoint says so."""
+        for table, columns in rows.items():
+            self.position.records.add(table, columns)
+        if chunks_done == self.config.num_chunks:
+            params = final_params(state, self.trainer.algorithm.networks)
+            self.position.done_params.append(jax.tree.map(lambda x: x[:n_real], params))
+            self.position.slice, self.position.chunks_done, self.position.state = self.position.slice + 1, 0, None
+        else:
+            self.position.chunks_done, self.position.state = chunks_done, state
+
+    def _checkpoint_due(self, chunks_done_in_run: int) -> bool:
+        """After a slice's last chunk (it has just closed), and every ``checkpoint_every`` chunks of the whole run."""
+        return self.position.chunks_done == 0 or chunks_done_in_run % self.checkpoint_every == 0
+
+    def _checkpoint(self, n_real: int) -> None:
+        if self.checkpoint_dir is not None:
+            started = time.perf_counter()
+            _save(self.checkpoint_dir, self.position, self.fingerprint, len(self.slices), self.config.num_chunks, n_real, self.timings.so_far())
+            self.timings.add("checkpoint", started)
+
+    def _report(self, progress_fn: ProgressFn, rows: dict, slice_index: int, n_real: int, chunks_done: int, seconds: float) -> None:
+        started = time.perf_counter()
+        config, agent_steps = self.config, self.timings.agent_steps
+        progress_fn(agent_steps, {
+            "env_steps": chunks_done * config.eval_every, "env_steps_total": config.total_steps,
+            "agent_steps": agent_steps, "agent_steps_start": self.timings.agent_steps_start,
+            "agent_steps_total": self.population.size * config.total_steps,
+            "slice": slice_index, "num_slices": len(self.slices), "members": n_real,
+            "diverged": len(self.diverged), "diverged_members": sorted(self.diverged), "members_total": self.population.size,
+            **chunk_summary(rows, self.diverged), "records": rows,
+            "time/chunk_seconds": seconds,
+            "time/env_steps_per_second": config.eval_every / seconds,
+            "time/agent_steps_per_second": n_real * config.eval_every / seconds,
+        })  # fmt: skip
+        self.timings.add("progress", started)
+
+    def result(self) -> RunResult:
+        timings = self.timings.so_far()
+        timings["run"] = run_timings([*self.position.earlier_calls, dict(timings)])
+        records = self.position.records
+        return RunResult(
+            episodes=records.table("episodes"),
+            evaluations=records.table("evaluations"),
+            losses=records.table("losses"),
+            params=_concat_params(self.position.done_params),
+            timings=timings,
+            divergence=records.table("divergence"),
+        )

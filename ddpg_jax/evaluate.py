@@ -6,16 +6,17 @@ runs ``--episodes`` episodes in Gymnasium's own environment (its environment's
 MuJoCo, ...), seeded, and the mean return per combination is reported
 with a 95% bootstrap CI over seeds beside the in-JAX evaluation of the same run.
 
-    python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0] [--policy final|best]
+    python -m ddpg_jax.evaluate RUN_DIR [--episodes 10] [--member K ...] [--seed 0] [--actor final|best]
 
 Writes ``RUN_DIR/gymnasium_eval.csv`` (one row per member and episode) and
-``RUN_DIR/gymnasium_summary.md``; with ``--policy best``, ``gymnasium_eval_best.csv`` and
-``gymnasium_summary_best.md``.
+``RUN_DIR/gymnasium_summary.md``; with ``--actor best``, ``gymnasium_eval_best.csv`` and
+``gymnasium_summary_best.md``. (``--policy`` is the old name of ``--actor``, still accepted.)
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -25,6 +26,11 @@ import numpy as np
 import pandas as pd
 
 import envs
+
+# What this module writes into a run directory, per --actor (the final actor's files have no suffix); see run_dir.RUN_ENTRIES.
+EVAL_FILE = "gymnasium_eval{suffix}.csv"
+SUMMARY_FILE = "gymnasium_summary{suffix}.md"
+RUN_DIR_PATTERNS = tuple(re.escape(name).replace(re.escape("{suffix}"), r"(_\w+)?") for name in (EVAL_FILE, SUMMARY_FILE))
 
 
 def gymnasium_id(env: str) -> str:
@@ -76,30 +82,36 @@ def gymnasium_returns(config, actor_params, episodes: int, seed: int = 0, traine
     return {"return": returns.reshape(shape), "length": lengths.reshape(shape), "terminated": terminated.reshape(shape)}
 
 
-POLICIES = ("final", "best")  # --policy: the algorithm's policy network at the end of training, or its best_actor copy
+ACTORS = ("final", "best")  # --actor: the acting network at the end of training, or its best_actor copy
 
 
-def load_actor(run_dir: str | Path, policy: str, algorithm):
-    """Every member's saved policy network: the final one, or the one of its best in-JAX evaluation.
+def add_actor_argument(parser: argparse.ArgumentParser, best: str) -> None:
+    """``--actor final|best`` (and ``--policy``, its old name, hidden), shared by evaluate and render; ``best`` says what best means."""
+    parser.add_argument("--actor", choices=list(ACTORS), default="final", help=f"final: the actor at the end of training (default); best: {best}")
+    parser.add_argument("--policy", choices=list(ACTORS), dest="actor", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def load_actor(run_dir: str | Path, actor: str, algorithm):
+    """Every member's saved acting network: the final one, or the one of its best in-JAX evaluation.
 
     ``algorithm`` (a trainer's) names the saved network that acts."""
     from ddpg_jax.checkpoint import load_params
-    from ddpg_jax.driver import BEST_POLICY
+    from ddpg_jax.driver import BEST_ACTOR
 
-    if policy not in POLICIES:
-        raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {policy!r}")
-    name = algorithm.policy if policy == "final" else BEST_POLICY
+    if actor not in ACTORS:
+        raise ValueError(f"--actor must be one of {', '.join(ACTORS)}, got {actor!r}")
+    name = algorithm.policy if actor == "final" else BEST_ACTOR
     params = load_params(run_dir)
     if name not in params:
-        raise ValueError(f"{run_dir} has no {name!r} in its params (trained by an older version); use --policy final")
+        raise ValueError(f"{run_dir} has no {name!r} in its params (trained by an older version); use --actor final")
     return params[name]
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,
-                 policy: str = "final") -> pd.DataFrame:
+                 actor: str = "final") -> pd.DataFrame:
     """Gymnasium returns of a finished run's members, one row per member and episode.
 
-    ``policy`` is ``"final"`` (the actor at the end of training) or ``"best"`` (each
+    ``actor`` is ``"final"`` (the actor at the end of training) or ``"best"`` (each
     member's actor at its best in-JAX evaluation; chosen on the JAX environment, then
     measured here on fresh Gymnasium episodes)."""
     from ddpg_jax.run_dir import read_run_dir
@@ -108,13 +120,13 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     spec, _ = read_run_dir(run_dir)
     population = spec.population()
     trainer = make_train(spec.config)
-    actor = load_actor(run_dir, policy, trainer.algorithm)
+    params = load_actor(run_dir, actor, trainer.algorithm)
     ids = np.arange(population.size) if members is None else np.asarray(members)
     bad = ids[(ids < 0) | (ids >= population.size)]
     if bad.size:
         raise ValueError(f"member {int(bad[0])} does not exist (the run has members 0..{population.size - 1})")
-    actor = jax.tree.map(lambda x: np.asarray(x)[ids], actor)
-    result = gymnasium_returns(spec.config, actor, episodes, seed, trainer)
+    params = jax.tree.map(lambda x: np.asarray(x)[ids], params)
+    result = gymnasium_returns(spec.config, params, episodes, seed, trainer)
     table = pd.DataFrame(population.member_table()).set_index("member").loc[ids].reset_index()
     rows = []
     for i in range(len(ids)):
@@ -124,17 +136,17 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     return pd.DataFrame(rows)
 
 
-def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, policy: str = "final") -> pd.DataFrame:
+def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, actor: str = "final") -> pd.DataFrame:
     """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX eval
-    of the same policy (the last evaluation for ``final``, each member's best for ``best``)."""
+    of the same actor (the last evaluation for ``final``, each member's best for ``best``)."""
     from ddpg_jax import outputs
 
     per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
-    eval_path = Path(run_dir) / "eval.csv"
+    eval_path = outputs.table_csv(run_dir, "evaluations")
     jax_eval = None
     if eval_path.is_file():
         per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
-        if policy == "best":
+        if actor == "best":
             jax_eval = per_eval.groupby("member").max()
         else:
             jax_eval = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
@@ -146,7 +158,7 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
         if threshold is not None:
             row["solved"] = float(np.mean(group["return"] >= threshold))
         if jax_eval is not None:
-            row[f"in-JAX {policy} eval"] = float(jax_eval.loc[group["member"]].mean())
+            row[f"in-JAX {actor} eval"] = float(jax_eval.loc[group["member"]].mean())
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -158,8 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=10, help="Gymnasium episodes per member (default 10)")
     parser.add_argument("--member", type=int, action="append", help="evaluate only this member (repeatable)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
-    parser.add_argument("--policy", choices=list(POLICIES), default="final",
-                        help="final: the actor at the end of training (default); best: each member's actor at its best in-JAX evaluation")
+    add_actor_argument(parser, best="each member's actor at its best in-JAX evaluation")
     args = parser.parse_args(argv)
     from ddpg_jax.run_dir import UsageError, read_run_dir
 
@@ -167,17 +178,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.episodes < 1:
             raise ValueError("--episodes must be >= 1")
         spec, _ = read_run_dir(args.run_dir)
-        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed, args.policy)
+        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed, args.actor)
     except (UsageError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    suffix = "" if args.policy == "final" else f"_{args.policy}"
-    df.to_csv(Path(args.run_dir) / f"gymnasium_eval{suffix}.csv", index=False)
-    summary = summarise(df, args.run_dir, spec.threshold, args.policy)
-    text = f"# Gymnasium {gymnasium_id(spec.config.env)} evaluation of {args.run_dir} ({args.policy} policy)\n\n"
+    suffix = "" if args.actor == "final" else f"_{args.actor}"
+    df.to_csv(Path(args.run_dir) / EVAL_FILE.format(suffix=suffix), index=False)
+    summary = summarise(df, args.run_dir, spec.threshold, args.actor)
+    text = f"# Gymnasium {gymnasium_id(spec.config.env)} evaluation of {args.run_dir} ({args.actor} actor)\n\n"
     text += f"{args.episodes} episodes per member, deterministic actor, resets seeded from {args.seed}.\n\n"
     text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
-    (Path(args.run_dir) / f"gymnasium_summary{suffix}.md").write_text(text + "\n")
+    (Path(args.run_dir) / SUMMARY_FILE.format(suffix=suffix)).write_text(text + "\n")
     print(text)
     return 0
 

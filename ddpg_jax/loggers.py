@@ -13,19 +13,21 @@ environment step per member:
 * per combination ``c``: ``<name>/combination_c/mean``, ``.../ci95_low`` and
   ``.../ci95_high``, the mean over its seeds and its 95% bootstrap CI (as in the summary:
   a seed that diverged is left out from the chunk it diverged in on, and
-  ``<name>/combination_c/seeds`` says how many remain; with ``members_per_chunk``, over
-  the seeds in the chunk's slice).
+  ``<name>/combination_c/seeds`` says how many remain; a population trained in slices of
+  ``members_per_slice`` members logs, at each step, the seeds of the slice in training);
+* for the whole population: ``eval/return/mean``, the mean evaluation return over its
+  members (those that diverged left out, as above).
 
 The run's spec (config, sweep, seeds, ...) is the hyperparameters: TensorBoard's
-hparams and a ``config`` text, W&B's run config.
+hparams, whose metric is ``eval/return/mean``, and a ``config`` text; W&B's run config.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
-import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -36,6 +38,8 @@ from ddpg_jax.population import Population
 
 BACKENDS = {"tensorboard": "tensorboardX", "wandb": "wandb"}  # --log choice -> the module it needs
 RUN_DIR_ENTRIES = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> what it writes in RUN_DIR (W&B names its own)
+RUN_DIR_PATTERNS = tuple(re.escape(name) for name in RUN_DIR_ENTRIES.values())  # see run_dir.RUN_ENTRIES
+POPULATION_METRIC = "eval/return/mean"  # one number per chunk for the whole run: TensorBoard's HParams metric
 
 
 def missing_backend(name: str) -> str | None:
@@ -48,10 +52,10 @@ def missing_backend(name: str) -> str | None:
 
 def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: Population,
                   diverged: frozenset[int] = frozenset()) -> dict[str, float]:
-    """One chunk's evaluations and metrics as scalars, per member and per combination (see the module docstring).
+    """One chunk's evaluations and metrics as scalars, per member, per combination and for the population (see the module docstring).
 
     Members in ``diverged`` (or in the chunk's own ``divergence`` rows) keep their
-    per-member scalars but are left out of the per-combination ones.
+    per-member scalars but are left out of the per-combination and population ones.
     """
     diverged = set(diverged) | set(np.asarray(records.get("divergence", {}).get("member", [])).tolist())
     evals, losses = records["evaluations"], records["losses"]
@@ -71,6 +75,10 @@ def chunk_scalars(records: Mapping[str, Mapping[str, np.ndarray]], population: P
             mean, low, high = bootstrap_mean_ci(values)
             scalars.update({f"{name}/combination_{c}/mean": mean, f"{name}/combination_{c}/ci95_low": low,
                             f"{name}/combination_{c}/ci95_high": high, f"{name}/combination_{c}/seeds": float(values.size)})
+    kept = np.array([v for m, v in per_member["eval/return"].items() if m not in diverged], np.float64)
+    kept = kept[np.isfinite(kept)]
+    if kept.size:
+        scalars[POPULATION_METRIC] = float(kept.mean())
     return scalars
 
 
@@ -96,7 +104,7 @@ class TensorBoardLogger:
         from tensorboardX.summary import hparams
 
         self.writer = SummaryWriter(str(Path(run_dir) / RUN_DIR_ENTRIES["tensorboard"]))
-        for summary in hparams(hyperparameters(spec), {"eval/return/mean": math.nan}):
+        for summary in hparams(hyperparameters(spec), {POPULATION_METRIC: float("nan")}):  # its values: the scalars of that tag
             self.writer.file_writer.add_summary(summary)
         self.writer.add_text("config", "```json\n" + json.dumps(spec, indent=1) + "\n```")
 

@@ -35,6 +35,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ddpg_jax.driver import slice_size
+
 HEADROOM = 0.9  # of an accelerator's free memory
 CPU_FRACTION = 0.5  # of the host's available memory, when the device is the CPU
 _UNITS = {"": 1, "b": 1, "k": 10**3, "kb": 10**3, "kib": 2**10, "m": 10**6, "mb": 10**6, "mib": 2**20,
@@ -179,12 +181,12 @@ class MemoryPlan:
     per_member: MemberEstimate
     budget: Budget | None
     devices: int
-    requested: int  # config.members_per_chunk as given (0: as many as fit)
-    members_per_chunk: int  # what to run with (0: everyone in one slice)
+    requested: int  # config.members_per_slice as given (0: as many as fit)
+    members_per_slice: int  # what to run with (0: everyone in one slice)
 
     @property
     def slice_size(self) -> int:
-        return self.members if self.members_per_chunk <= 0 else min(self.members_per_chunk, self.members)
+        return slice_size(self.members, self.members_per_slice)
 
     @property
     def num_slices(self) -> int:
@@ -199,7 +201,7 @@ class MemoryPlan:
         where = f"{format_bytes(self.budget.per_device)} per device ({self.budget.source})"
         if self.devices > 1:
             where += f" x {self.devices} devices"
-        slices = "one slice" if self.num_slices == 1 else f"{self.num_slices:,} slices of {self.slice_size:,} (members_per_chunk={self.members_per_chunk})"
+        slices = "one slice" if self.num_slices == 1 else f"{self.num_slices:,} slices of {self.slice_size:,} (members_per_slice={self.members_per_slice})"
         fits = "fit in" if self.num_slices == 1 else "do not fit in"
         return f"{line}; {self.members:,} members {fits} {where}: {slices}"
 
@@ -209,15 +211,15 @@ class MemoryPlan:
             "temporary_bytes_per_member": self.per_member.temporaries,
             "budget_bytes_per_device": None if self.budget is None else self.budget.per_device,
             "budget_source": None if self.budget is None else self.budget.source,
-            "devices": self.devices, "requested_members_per_chunk": self.requested,
-            "members_per_chunk": self.members_per_chunk, "slices": self.num_slices,
+            "devices": self.devices, "requested_members_per_slice": self.requested,
+            "members_per_slice": self.members_per_slice, "slices": self.num_slices,
         }
 
 
 def plan(members: int, per_member: MemberEstimate, budget: Budget | None, devices: int = 1, requested: int = 0) -> MemoryPlan:
     """Members per slice for ``members`` members over ``devices`` devices of ``budget`` each.
 
-    ``requested`` (``members_per_chunk``) is kept if its slices fit, and lowered to what
+    ``requested`` (``members_per_slice``) is kept if its slices fit, and lowered to what
     fits otherwise; 0 asks for as many as fit. Raises :class:`DoesNotFit` if not even one
     member fits a device.
     """
@@ -230,9 +232,34 @@ def plan(members: int, per_member: MemberEstimate, budget: Budget | None, device
                          f"{format_bytes(budget.per_device)} there is ({budget.source}); make buffer_size, hidden_sizes, batch_size "
                          "or eval_every smaller")
     fit = fit_per_device * devices  # a slice is padded to a multiple of the device count and split over them
-    wanted = members if requested <= 0 else min(requested, members)
-    if -(-wanted // devices) <= fit_per_device:
+    if -(-slice_size(members, requested) // devices) <= fit_per_device:
         chosen = requested  # fits as asked
     else:
         chosen = fit
     return MemoryPlan(members, per_member, budget, devices, requested, chosen)
+
+
+def plan_for_devices(members: int, trainer, limit: int | None = None, requested: int = 0) -> MemoryPlan:
+    """:func:`plan` for this process's devices (``limit`` bytes each if given); in a multi-host run, process 0's plan on every host.
+
+    Raises :class:`DoesNotFit` as :func:`plan` does."""
+    devices = jax.devices()
+    chosen = plan(members, member_estimate(trainer), device_budget(devices, limit), len(devices), requested)
+    if jax.process_count() > 1:  # every host must run the same slices: process 0's plan
+        from jax.experimental import multihost_utils
+
+        agreed = int(multihost_utils.broadcast_one_to_all(np.int64(chosen.members_per_slice)))
+        chosen = dataclasses.replace(chosen, members_per_slice=agreed)
+    return chosen
+
+
+def resume_warning(members: int, members_per_slice: int, trainer) -> str | None:
+    """A warning line if a resumed run's slices (kept: its checkpoint needs them) may not fit this process's devices, else None."""
+    devices = jax.devices()
+    budget = device_budget(devices)
+    size = slice_size(members, members_per_slice)
+    per_device = -(-size // len(devices)) * member_estimate(trainer).total
+    if budget is None or per_device <= budget.per_device:
+        return None
+    return (f"warning: this run's slices of {size:,} members need ~{format_bytes(per_device)} per device, more than the "
+            f"{format_bytes(budget.per_device)} there is ({budget.source}); the run may run out of memory here")

@@ -1,6 +1,7 @@
-"""A run directory's tables, summary and plots, built from a :class:`~ddpg_jax.driver.RunResult`.
+"""A finished run's files (tables, summary, plots, params, timings), built from a :class:`~ddpg_jax.driver.RunResult`.
 
-Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
+Layout of a run directory (``python -m ddpg_jax.run`` writes all of it; config.json and the
+lock are :mod:`ddpg_jax.run_dir`'s, params/ and checkpoint.npz :mod:`ddpg_jax.checkpoint`'s)::
 
     config.json         the resolved config, sweep, seeds, member table, versions, device, command
     episodes.csv        one row per finished training episode
@@ -14,6 +15,9 @@ Layout of a run directory (``python -m ddpg_jax.run`` writes all of it)::
     timings.json        wall-clock seconds of training, compile, checkpoints, progress (of the
                         last call; "run": summed over every call of a resumed run)
     checkpoint.npz      only while a run is unfinished: its resume point
+
+:func:`write_finished_run` writes them and then drops the checkpoint; :func:`divergence_warning`
+is the line that ends a run with diverged members.
 
 Every table is *tidy*: one row per observation, with the member's ``member``,
 ``combination``, ``seed`` and swept values as columns, so that ``pandas.read_csv``
@@ -37,6 +41,7 @@ import importlib.metadata
 import importlib.util
 import math
 import platform
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -46,11 +51,20 @@ import numpy as np
 import pandas as pd
 
 import envs
+from ddpg_jax import checkpoint
 from ddpg_jax.population import Population
 
-CONFIG_FILE = "config.json"
-SUMMARY_FILE = "summary.csv"
+# The files this module writes, one name each. run_dir.RUN_ENTRIES gathers every writer's RUN_DIR_PATTERNS (what --force may delete).
+TABLE_FILES = {"episodes": "episodes", "evaluations": "eval", "losses": "losses", "divergence": "divergence", "summary": "summary"}
+TABLE_SUFFIXES = (".csv", ".parquet")  # every table as CSV, and as Parquet where pyarrow is importable
+SUMMARY_MARKDOWN = "summary.md"
+LEARNING_CURVES_FILE = "learning_curves.png"
+HEATMAP_FILE = "heatmap.png"
 TIMINGS_FILE = "timings.json"
+RUN_DIR_PATTERNS = (
+    rf"({'|'.join(map(re.escape, TABLE_FILES.values()))})({'|'.join(map(re.escape, TABLE_SUFFIXES))})",
+    *(re.escape(name) for name in (SUMMARY_MARKDOWN, LEARNING_CURVES_FILE, HEATMAP_FILE, TIMINGS_FILE)),
+)
 
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "gymnax", "brax", "numpy", "ddpg-jax")
 BOOTSTRAP_RESAMPLES = 10_000
@@ -127,13 +141,19 @@ def first_divergence(divergence) -> pd.Series:
     return pd.DataFrame({"member": divergence["member"], "step": divergence["step"]}).groupby("member")["step"].min().astype(np.float64)
 
 
+def table_csv(run_dir: str | Path, table: str) -> Path:
+    """Where a run directory keeps ``table`` (a key of :data:`TABLE_FILES`) as CSV."""
+    return Path(run_dir) / (TABLE_FILES[table] + TABLE_SUFFIXES[0])
+
+
 def write_table(df: pd.DataFrame, path_without_suffix: str | Path) -> list[Path]:
     """``.csv``, and ``.parquet`` when pyarrow is there."""
     base = Path(path_without_suffix)
-    paths = [base.with_suffix(".csv")]
+    csv, parquet = TABLE_SUFFIXES
+    paths = [base.with_suffix(csv)]
     df.to_csv(paths[0], index=False)
     if importlib.util.find_spec("pyarrow") is not None:
-        paths.append(base.with_suffix(".parquet"))
+        paths.append(base.with_suffix(parquet))
         df.to_parquet(paths[1], index=False)
     return paths
 
@@ -413,16 +433,43 @@ def write_results(run_dir: str | Path, result, population: Population, title: st
     evaluations = eval_table(result.evaluations, population)
     losses = loss_table(result.losses, population)
     divergence = divergence_table(getattr(result, "divergence", None), population)
-    write_table(episodes, run_dir / "episodes")
-    write_table(evaluations, run_dir / "eval")
-    write_table(losses, run_dir / "losses")
-    write_table(divergence, run_dir / "divergence")
     summary = summarise(evaluations, losses, population, threshold, divergence)
+    tables = {"episodes": episodes, "evaluations": evaluations, "losses": losses, "divergence": divergence, "summary": summary}
+    for table, df in tables.items():
+        write_table(df, run_dir / TABLE_FILES[table])
     markdown = summary_markdown(summary, population.swept, title, threshold)
-    write_table(summary, run_dir / "summary")
-    (run_dir / "summary.md").write_text(markdown)
-    plot_learning_curves(evaluations, episodes, population, run_dir / "learning_curves.png", title, total_steps, threshold,
+    (run_dir / SUMMARY_MARKDOWN).write_text(markdown)
+    plot_learning_curves(evaluations, episodes, population, run_dir / LEARNING_CURVES_FILE, title, total_steps, threshold,
                          divergence=divergence)
     if len(population.swept) == 2:
-        plot_heatmap(summary, population.swept, run_dir / "heatmap.png", title, threshold)
+        plot_heatmap(summary, population.swept, run_dir / HEATMAP_FILE, title, threshold)
     return summary, markdown
+
+
+def write_finished_run(run_dir: str | Path, spec, population: Population, result) -> str:
+    """Every file a finished run leaves (:func:`write_results`, params, timings), then drop its checkpoint; returns the summary's Markdown.
+
+    ``spec`` is the run's :class:`~ddpg_jax.run_dir.RunSpec`. The checkpoint goes last, once
+    every result is written, so that an interrupted write can still be resumed."""
+    config = spec.config
+    _, markdown = write_results(run_dir, result, population, f"{spec.name}: {config.env}", config.total_steps, spec.threshold)
+    checkpoint.save_params(run_dir, result.params)
+    checkpoint.write_json_atomic(Path(run_dir) / TIMINGS_FILE, result.timings)
+    checkpoint.remove_checkpoint(run_dir)
+    return markdown
+
+
+def divergence_warning(divergence, population: Population, most: int = 4) -> str | None:
+    """One line naming the combinations with diverged members, how many and from which step; None if none diverged."""
+    first = first_divergence(divergence)
+    if first.empty:
+        return None
+    per_combination = first.groupby(population.combination[first.index.to_numpy()])
+    parts = []
+    for c, steps in per_combination:
+        seeds = int(np.sum(population.combination == c))
+        where = f"{combination_label(population.combinations[c])}: " if population.swept else ""
+        parts.append(f"{where}{len(steps)} of {seeds} seeds from step {int(steps.min()):,}")
+    more = f"; and {len(parts) - most} more combinations" if len(parts) > most else ""
+    return (f"warning: {len(first):,} of {population.size:,} members diverged (their losses or parameters became NaN or inf): "
+            f"{'; '.join(parts[:most])}{more}; they are left out of the means (see {TABLE_FILES['divergence']}{TABLE_SUFFIXES[0]})")

@@ -1,17 +1,19 @@
-"""Videos of a trained policy, drawn by its environment's renderer in :data:`envs.REGISTRY`.
+"""Videos of a trained actor, drawn by its environment's renderer in :data:`envs.REGISTRY`.
 
-    python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S] [--policy final|best]
+    python -m ddpg_jax.render RUN_DIR --member K [--out FILE.gif|.mp4] [--steps N] [--seed S] [--actor final|best]
 
-The policy runs in our JAX environment (the same dynamics as Gymnasium's, tested).
+The actor runs in our JAX environment (the same dynamics as Gymnasium's, tested).
 MountainCar is drawn as a car on its hill; the Swimmer by ``mujoco.Renderer`` through
 whichever headless OpenGL backend is there: ``MUJOCO_GL`` if set, else EGL or OSMesa,
 whichever's library loads (``apt-get install libosmesa6`` on a CPU machine). GIFs need only Pillow; MP4 needs ``imageio[ffmpeg]``.
+(``--policy`` is the old name of ``--actor``, still accepted.)
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -23,6 +25,10 @@ import numpy as np
 import envs
 from envs import render as env_render
 from envs.render import swimmer as swimmer_frames  # noqa: F401  (the notebooks draw the Swimmer with it)
+
+VIDEO_FILE = "member_{member}.gif"  # the default --out, in the run directory
+VIDEO_FORMATS = (".gif", ".mp4")
+RUN_DIR_PATTERNS = (rf"member_\d+({'|'.join(map(re.escape, VIDEO_FORMATS))})",)  # a video of a member, by default or --out (see run_dir.RUN_ENTRIES)
 
 
 def rollout(trainer, actor_params, steps: int, seed: int = 0):
@@ -101,15 +107,15 @@ def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 30) -
 
         imageio.mimwrite(path, list(frames), fps=fps)
     else:
-        raise ValueError(f"unsupported video format {path.suffix!r}: use .gif or .mp4")
+        raise ValueError(f"unsupported video format {path.suffix!r}: use {' or '.join(VIDEO_FORMATS)}")
     return path
 
 
 def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int = 0, every: int = 2,
-                  policy: str = "final"):
+                  actor: str = "final"):
     """Render member ``member`` of a finished run to ``out`` (default RUN_DIR/member_K.gif).
 
-    ``policy``: ``"final"`` or ``"best"`` (the actor of the member's best in-JAX evaluation)."""
+    ``actor``: ``"final"`` or ``"best"`` (the actor of the member's best in-JAX evaluation)."""
     from ddpg_jax.evaluate import load_actor
     from ddpg_jax.run_dir import read_run_dir
     from ddpg_jax.train import make_train
@@ -123,15 +129,15 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
         drawable = [s.id for s in envs.REGISTRY.values() if s.render]
         raise ValueError(f"rendering {spec.config.env!r} is not supported ({', '.join(drawable)})")
     trainer = make_train(spec.config)
-    actor = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, policy, trainer.algorithm))
-    states, total = rollout(trainer, actor, steps, seed)
+    params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[member]), load_actor(run_dir, actor, trainer.algorithm))
+    states, total = rollout(trainer, params, steps, seed)
     frames = env_spec.render(trainer.env, states[::every])
-    out = Path(out) if out else Path(run_dir) / f"member_{member}.gif"
+    out = Path(out) if out else Path(run_dir) / VIDEO_FILE.format(member=member)
     return write_video(frames, out, fps=max(1, env_spec.fps // every) if every > 1 else env_spec.fps), total
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from ddpg_jax.evaluate import POLICIES
+    from ddpg_jax.evaluate import add_actor_argument
 
     parser = argparse.ArgumentParser(prog="python -m ddpg_jax.render", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -141,14 +147,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000, help="at most this many steps")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode's reset")
     parser.add_argument("--every", type=int, default=2, help="draw every n-th step (default 2)")
-    parser.add_argument("--policy", choices=list(POLICIES), default="final",
-                        help="final: the actor at the end of training (default); best: the actor of the best in-JAX evaluation")
+    add_actor_argument(parser, best="the actor of the member's best in-JAX evaluation")
     args = parser.parse_args(argv)
     use_gl_backend()
     from ddpg_jax.run_dir import UsageError
 
     try:
-        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every, args.policy)
+        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every, args.actor)
     except (UsageError, ValueError, FileNotFoundError, RuntimeError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

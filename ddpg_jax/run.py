@@ -13,9 +13,13 @@ status 130, and ``--resume RUN_DIR`` continues the run with the same results as 
 uninterrupted one. A run that finishes with diverged members (non-finite losses or
 parameters) says so in a last warning line and exits with status 3.
 
-The pieces are in their own modules: the host loop in :mod:`ddpg_jax.driver`, the
-checkpoint IO in :mod:`ddpg_jax.checkpoint`, the tables, summary and plots in
-:mod:`ddpg_jax.outputs`, a run's spec and its ``config.json`` in :mod:`ddpg_jax.run_dir`. This module only parses, validates and wires them.
+This module parses and validates what the user gives, and wires the pieces, each in its
+own module: the host loop in :mod:`ddpg_jax.driver`; the run directory, its spec and
+``config.json`` in :mod:`ddpg_jax.run_dir`; the memory plan in :mod:`ddpg_jax.memory`;
+the progress bar in :mod:`ddpg_jax.progress`; SIGTERM and the time limit in
+:mod:`ddpg_jax.stopping`; checkpoints in :mod:`ddpg_jax.checkpoint`; the results (tables,
+summary, plots, the divergence warning) in :mod:`ddpg_jax.outputs`; live logs in
+:mod:`ddpg_jax.loggers`; renamed config fields in :mod:`ddpg_jax.renamed`.
 """
 
 from __future__ import annotations
@@ -27,20 +31,19 @@ import math
 import os
 import re
 import runpy
-import signal
 import sys
-import time
 import types
 import warnings
 from pathlib import Path
-from typing import Any, Mapping, Sequence, TextIO
+from typing import Any, Mapping, Sequence
 
-import numpy as np
-
-from ddpg_jax import checkpoint, driver, loggers, memory, outputs, sharding
+from ddpg_jax import checkpoint, driver, loggers, memory, outputs, renamed, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
-from ddpg_jax.run_dir import RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir
+from ddpg_jax.progress import ProgressBar, timing_lines
+from ddpg_jax.run_dir import (RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir, record_resume,
+                              resumed_elsewhere, run_record, write_record)
+from ddpg_jax.stopping import StopAtChunkBoundary
 
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
@@ -69,7 +72,8 @@ def load_config_file(path: str | Path) -> RunSpec:
     except KeyboardInterrupt:
         raise UsageError(f"interrupted while reading {path} (KeyboardInterrupt)") from None
     except Exception as e:
-        raise UsageError(f"{path} raised {type(e).__name__}: {e}") from None
+        old = renamed.old_name_in(e)  # Config(members_per_chunk=4): say what it is called now
+        raise UsageError(f"{path}: {renamed.message(old)}" if old else f"{path} raised {type(e).__name__}: {e}") from None
     _check_config_file_names(path, namespace)
 
     config = namespace.get("config")
@@ -125,6 +129,8 @@ def _check_config_file_names(path, namespace) -> None:
 # --------------------------------------------------------------------------- --set
 def parse_value(name: str, text: str) -> Any:
     """``text`` as a value of field ``name``, typed by the field's default."""
+    if renamed.message(name):
+        raise UsageError(f"--set {name}={text}: {renamed.message(name)}")
     check_field_name(name)
     kind = type(FIELDS[name].default)
     try:
@@ -211,71 +217,6 @@ def _trainer(config: Config):
         raise UsageError(f"cannot build environment {config.env!r}: {e}") from None
 
 
-# --------------------------------------------------------------------------- progress
-class ProgressBar:
-    """A one-line text progress bar, redrawn once per chunk: the driver's ``progress_fn``.
-
-    On a terminal the line is redrawn in place; elsewhere (a log file, CI) each update
-    is a new line.
-    """
-
-    def __init__(self, stream: TextIO | None = None, width: int = 24):
-        self.stream = stream or sys.stderr
-        self.width = width
-        self.started = time.perf_counter()
-        self.in_place = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._drawn = False
-
-    def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
-        done = metrics["agent_steps"] / metrics["agent_steps_total"]
-        elapsed = time.perf_counter() - self.started
-        this_run = (metrics["agent_steps"] - metrics["agent_steps_start"]) / metrics["agent_steps_total"]
-        filled = int(round(done * self.width))
-        parts = [f"[{'#' * filled}{'-' * (self.width - filled)}] {done:4.0%}"]
-        if metrics["num_slices"] > 1:
-            parts.append(f"slice {metrics['slice'] + 1}/{metrics['num_slices']}")
-        parts += [
-            f"{metrics['env_steps']:,}/{metrics['env_steps_total']:,} env steps",
-            f"{_si(metrics['time/agent_steps_per_second'])} agent-steps/s",
-            f"eval {_fixed(metrics['eval/episode_return'])}",
-            f"train {_fixed(metrics['train/episode_return'])}",
-            *([f"{metrics['diverged']:,} of {metrics['members_total']:,} diverged"] if metrics.get("diverged") else []),
-            f"{_clock(elapsed)} elapsed, ETA {_clock(elapsed * (1 - done) / this_run) if this_run else '?'}",
-        ]
-        self._write(" | ".join(parts))
-
-    def note(self, text: str) -> None:
-        self._write(text)
-
-    def close(self) -> None:
-        if self.in_place and self._drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-        self._drawn = False
-
-    def _write(self, line: str) -> None:
-        self.stream.write(f"\r{line}\033[K" if self.in_place else line + "\n")
-        self.stream.flush()
-        self._drawn = True
-
-
-def _si(x: float) -> str:
-    for unit, scale in (("M", 1e6), ("k", 1e3)):
-        if abs(x) >= scale:
-            return f"{x / scale:.1f}{unit}"
-    return f"{x:.0f}"
-
-
-def _fixed(x: float) -> str:
-    return "-" if x != x else f"{x:.2f}"  # NaN: no episode ended in this chunk
-
-
-def _clock(seconds: float) -> str:
-    minutes, s = divmod(int(round(seconds)), 60)
-    h, m = divmod(minutes, 60)
-    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
-
-
 # --------------------------------------------------------------------------- argparse
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, our format, no usage dump
@@ -317,7 +258,7 @@ the run directory holds config.json, episodes.csv, eval.csv, losses.csv, diverge
 learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
 ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 
-memory: members_per_chunk = 0 trains as many members at once as fit the device (the plan is printed and kept in
+memory: members_per_slice = 0 trains as many members at once as fit the device (the plan is printed and kept in
 config.json); --memory-limit SIZE plans for devices of SIZE.
 
 exit status: 0 done; 2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
@@ -380,7 +321,7 @@ class _Plan:
     trainer: Any
     run_dir: Path | None  # None until claimed, for a default directory
     resuming: bool
-    record: dict
+    record: dict  # config.json's contents
     notes: list = dataclasses.field(default_factory=list)  # lines for the start of the run (the memory plan)
 
 
@@ -393,168 +334,99 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     for name in args.log:
         if (why := loggers.missing_backend(name)) is not None:
             raise UsageError(why)
-    if args.resume is not None:
-        conflicting = {
-            "a config file": args.config_file is not None,
-            "--set": bool(args.assignments),
-            "--seeds": args.seeds is not None,
-            "--out": args.out is not None,
-            "--force": args.force,
-            "--memory-limit": args.memory_limit is not None,
-        }
-        given = [flag for flag, on in conflicting.items() if on]
-        if given:
-            raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
-        spec, record = read_run_dir(args.resume)
-        complete = (args.resume / outputs.SUMMARY_FILE).exists() and not checkpoint.checkpoint_path(args.resume).exists()
-        if complete:
-            raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
-        try:
-            checkpoint.load_checkpoint_meta(args.resume)  # readable? (the driver checks it belongs to this run)
-        except checkpoint.CheckpointError as e:
-            raise UsageError(str(e)) from None
-        population = _population(spec)
-        trainer = _trainer(spec.config)
-        return _Plan(spec, population, trainer, args.resume, True, record, notes=_resume_memory_notes(spec, population, trainer))
+    return _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
 
+
+def _prepare_resume(args: argparse.Namespace) -> _Plan:
+    """``--resume RUN_DIR``: the run's own config.json, and a checkpoint that can be read (the driver checks it is this run's)."""
+    conflicting = {
+        "a config file": args.config_file is not None,
+        "--set": bool(args.assignments),
+        "--seeds": args.seeds is not None,
+        "--out": args.out is not None,
+        "--force": args.force,
+        "--memory-limit": args.memory_limit is not None,
+    }
+    given = [flag for flag, on in conflicting.items() if on]
+    if given:
+        raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
+    spec, record = read_run_dir(args.resume)
+    if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
+        raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
+    try:
+        checkpoint.load_checkpoint_meta(args.resume)  # readable? (the driver checks it belongs to this run)
+    except checkpoint.CheckpointError as e:
+        raise UsageError(str(e)) from None
+    population = _population(spec)
+    trainer = _trainer(spec.config)
+    warning = memory.resume_warning(population.size, spec.config.members_per_slice, trainer)  # its slices are kept: the checkpoint needs them
+    return _Plan(spec, population, trainer, args.resume, True, record, notes=[warning] if warning else [])
+
+
+def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
+    """A config file, its overrides, and the slices that fit the device."""
     if args.config_file is None:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
     spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
     population = _population(spec)
-    run_dir = args.out  # None: a new default directory, named when it is claimed
-    if run_dir is not None:
-        check_out_dir(run_dir, args.force)
+    if args.out is not None:  # None: a new default directory, named when it is claimed
+        check_out_dir(args.out, args.force)
     trainer = _trainer(spec.config)
-    memory_plan = plan_memory(spec.config, population, trainer, args.memory_limit)
-    if memory_plan.members_per_chunk != spec.config.members_per_chunk:  # the slices that fit: the run's own from now on
-        spec = dataclasses.replace(spec, config=spec.config.replace(members_per_chunk=memory_plan.members_per_chunk))
-        trainer = trainer._replace(config=spec.config)
-    record = {
-        **spec.to_json(),
-        "config_file": str(Path(args.config_file).absolute()),
-        "members": member_record(spec, population),
-        "memory_plan": memory_plan.to_json(),
-        "command": [sys.executable, "-m", "ddpg_jax.run", *argv],
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "environment": outputs.environment_info(),
-    }
-    notes = [memory_plan.describe()]
-    if 0 < memory_plan.requested != memory_plan.members_per_chunk:
-        notes.append(f"note: members_per_chunk={memory_plan.requested} does not fit the device; "
-                     f"using members_per_chunk={memory_plan.members_per_chunk}")
-    return _Plan(spec, population, trainer, run_dir, False, record, notes=notes)
-
-
-MEMBER_TABLE_LIMIT = 10_000
-"""Up to this many members, config.json lists each one; beyond, it gives the rule that numbers them."""
-
-
-def member_record(spec: RunSpec, population: Population):
-    """config.json's ``members``: one entry per member, or for a huge population the rule (every table has the columns)."""
-    if population.size <= MEMBER_TABLE_LIMIT:
-        return population.member_table()
-    return {
-        "count": population.size,
-        "combinations": len(population.combinations),
-        "seeds_per_combination": spec.seeds,
-        "rule": "member k is combination k // seeds_per_combination of the sweep (see sweep, sweep_mode, tied) "
-                "with seed base_seed + k % seeds_per_combination; every table has member, combination, seed and the swept values",
-    }
-
-
-def plan_memory(config: Config, population: Population, trainer, limit: int | None) -> memory.MemoryPlan:
-    """The slices that fit the device (see :mod:`ddpg_jax.memory`); one line and exit 2 if not one member fits."""
-    import jax
-
-    devices = jax.devices()
     try:
-        chosen = memory.plan(population.size, memory.member_estimate(trainer), memory.device_budget(devices, limit),
-                             len(devices), config.members_per_chunk)
+        memory_plan = memory.plan_for_devices(population.size, trainer, args.memory_limit, spec.config.members_per_slice)
     except memory.DoesNotFit as e:
         raise UsageError(str(e)) from None
-    if jax.process_count() > 1:  # every host must run the same slices: process 0's plan
-        from jax.experimental import multihost_utils
+    if memory_plan.members_per_slice != spec.config.members_per_slice:  # the slices that fit: the run's own from now on
+        spec = dataclasses.replace(spec, config=spec.config.replace(members_per_slice=memory_plan.members_per_slice))
+        trainer = trainer._replace(config=spec.config)
+    record = run_record(spec, population, args.config_file, memory_plan.to_json(), _command(argv))
+    notes = [memory_plan.describe()]
+    if 0 < memory_plan.requested != memory_plan.members_per_slice:
+        notes.append(f"note: members_per_slice={memory_plan.requested} does not fit the device; "
+                     f"using members_per_slice={memory_plan.members_per_slice}")
+    return _Plan(spec, population, trainer, args.out, False, record, notes=notes)
 
-        agreed = int(multihost_utils.broadcast_one_to_all(np.int64(chosen.members_per_chunk)))
-        chosen = dataclasses.replace(chosen, members_per_chunk=agreed)
-    return chosen
 
-
-def _resume_memory_notes(spec: RunSpec, population: Population, trainer) -> list[str]:
-    """A resumed run keeps its slices (its checkpoint needs them); say so if they may not fit this device."""
-    import jax
-
-    devices = jax.devices()
-    budget = memory.device_budget(devices)
-    need = memory.member_estimate(trainer)
-    size = driver.slice_size(population.size, spec.config.members_per_chunk)
-    per_device = -(-size // len(devices)) * need.total
-    if budget is None or per_device <= budget.per_device:
-        return []
-    return [f"warning: this run's slices of {size:,} members need ~{memory.format_bytes(per_device)} per device, more than the "
-            f"{memory.format_bytes(budget.per_device)} there is ({budget.source}); the run may run out of memory here"]
+def _command(argv: Sequence[str]) -> list[str]:
+    return [sys.executable, "-m", "ddpg_jax.run", *argv]
 
 
 def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
-    """Create the run directory, train, and write the results."""
-    run_dir = plan.run_dir
+    """Train into the claimed run directory and write the results; returns the exit status."""
     if plan.resuming:
-        here = outputs.environment_info()
-        if any(here[k] != plan.record.get("environment", {}).get(k) for k in ("packages", "devices")):
+        record_resume(plan.record, _command(argv))
+        if resumed_elsewhere(plan.record):
             print("warning: resuming with other package versions or devices than the run started with; "
                   "the results may differ from an uninterrupted run's", file=sys.stderr)
-        plan.record.setdefault("resumed", []).append(
-            {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": [sys.executable, "-m", "ddpg_jax.run", *argv], "environment": here}
-        )
-
-    def write_config() -> None:  # a resume writes it only once its checkpoint is restored: a refused one writes nothing
-        if sharding.is_writer():  # in a multi-host run, process 0 writes; the others only compute
-            checkpoint.write_json_atomic(run_dir / outputs.CONFIG_FILE, plan.record)
-
-    if not plan.resuming:
-        write_config()
-
-    config, population = plan.spec.config, plan.population
+    else:  # a resume writes config.json only once its checkpoint is restored: a refused one writes nothing
+        write_record(plan.run_dir, plan.record)
     progress = None if args.quiet or not sharding.is_writer() else ProgressBar()
-    for line in plan.notes:
-        if progress or line.startswith(("note:", "warning:")):
-            print(line, file=sys.stderr)
-    if progress:
-        resumed_from = driver.describe_checkpoint(run_dir) if plan.resuming else None
-        progress.note(
-            f"{'resuming' if plan.resuming else 'training'} {population.size} members x {config.total_steps:,} env steps"
-            f"{f' ({resumed_from})' if resumed_from else ''} -> {run_dir}; the first chunk includes compilation"
-        )
-    deadline = None if args.time_limit is None else time.monotonic() + args.time_limit
-    terminated = _StopOnSigterm(enabled=not args.distributed)  # a scheduler's SIGTERM: stop at the next chunk boundary
-    past_deadline = lambda: deadline is not None and time.monotonic() > deadline  # noqa: E731
-    live = loggers.ChunkLogger([], population, then=progress) if args.log and sharding.is_writer() else None
+    _announce(plan, progress)
+    stop = StopAtChunkBoundary(args.time_limit, catch_sigterm=not args.distributed)  # hosts could stop at different chunks
+    live = loggers.ChunkLogger([], plan.population, then=progress) if args.log and sharding.is_writer() else None
 
     def started() -> None:  # the checkpoint, if any, is restored and checked: a refused resume writes nothing
         if plan.resuming:
-            write_config()
+            write_record(plan.run_dir, plan.record)
         if live is not None:
-            live.loggers = loggers.make_loggers(args.log, run_dir, plan.spec.to_json())
+            live.loggers = loggers.make_loggers(args.log, plan.run_dir, plan.spec.to_json())
 
     try:
-        with terminated:  # a SIGTERM while the results are written lets them finish
+        with stop:  # a SIGTERM while the results are written lets them finish
             result = driver.run_population(
-                config, population, progress_fn=live or progress, checkpoint_dir=run_dir,
-                checkpoint_every=args.checkpoint_every, trainer=plan.trainer,
-                stop_fn=lambda: terminated.asked or past_deadline(),
-                started_fn=started,
+                plan.spec.config, plan.population, progress_fn=live or progress, checkpoint_dir=plan.run_dir,
+                checkpoint_every=args.checkpoint_every, trainer=plan.trainer, stop_fn=stop, started_fn=started,
             )
             if progress:
                 progress.close()
             if not sharding.is_writer():
                 return 0
-            markdown = write_run_results(run_dir, plan.spec, population, result)
+            markdown = outputs.write_finished_run(plan.run_dir, plan.spec, plan.population, result)
     except KeyboardInterrupt:  # the checkpoint stays until every result is written, so --resume always works
         if progress:
             progress.close()  # end the bar's line before the message
-        saved = driver.describe_checkpoint(run_dir) or "no chunk finished yet"
-        why = "stopped by SIGTERM" if terminated.asked else "stopped at --time-limit" if past_deadline() else "interrupted"
-        print(f"{why} ({saved}); continue with: python -m ddpg_jax.run --resume {run_dir}", file=sys.stderr)
+        saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
+        print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
@@ -562,74 +434,35 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     finally:
         if live is not None:
             live.close()
-    t = result.timings
+    return _report(plan, result, markdown, args.quiet)
+
+
+def _announce(plan: _Plan, progress: ProgressBar | None) -> None:
+    """The plan's notes (its notes and warnings even with --quiet), and with a progress bar the line that starts the run."""
+    for line in plan.notes:
+        if progress or line.startswith(("note:", "warning:")):
+            print(line, file=sys.stderr)
+    if progress:
+        resumed_from = driver.describe_checkpoint(plan.run_dir) if plan.resuming else None
+        progress.note(
+            f"{'resuming' if plan.resuming else 'training'} {plan.population.size} members x {plan.spec.config.total_steps:,} env steps"
+            f"{f' ({resumed_from})' if resumed_from else ''} -> {plan.run_dir}; the first chunk includes compilation"
+        )
+
+
+def _report(plan: _Plan, result: driver.RunResult, markdown: str, quiet: bool) -> int:
+    """The summary, the throughput and where the results are; then, if members diverged, a last warning line and exit status 3."""
     print(markdown)
-    if not args.quiet and t["chunks"]:
-        trained = t["agent_steps_trained"]
-        print(f"{trained:,} agent-steps in {t['total']:.1f} s ({_si(trained / t['chunks'])} agent-steps/s; "
-              f"first chunk {t['first_chunk']:.1f} s, compilation included)")
-        if t["run"]["calls"] > 1:
-            print(f"the whole run, over {t['run']['calls']} calls: {t['run']['agent_steps_trained']:,} agent-steps "
-                  f"in {t['run']['total']:.1f} s")
-    print(f"results in {run_dir}")
-    warning = divergence_warning(result.divergence, population)
-    if warning:
-        sys.stdout.flush()  # the warning is the last line, after the summary
-        print(warning, file=sys.stderr)
-        return EXIT_DIVERGED
-    return 0
-
-
-class _StopOnSigterm:
-    """While active, SIGTERM (what SLURM and other schedulers send before they kill a job) asks the run to stop
-    at the next chunk boundary, with a checkpoint, as --time-limit does; a second SIGTERM stops it at once, as Ctrl-C."""
-
-    def __init__(self, enabled: bool = True):
-        self.enabled, self.asked, self._previous = enabled, False, None
-
-    def _handle(self, signum, frame):
-        if self.asked:
-            raise KeyboardInterrupt("second SIGTERM")
-        self.asked = True
-        print("\nSIGTERM: stopping after this chunk, with a checkpoint (a second SIGTERM stops at once)", file=sys.stderr)
-
-    def __enter__(self):
-        if self.enabled:
-            try:
-                self._previous = signal.signal(signal.SIGTERM, self._handle)
-            except ValueError:  # not the main thread: signals cannot be handled here
-                self.enabled = False
-        return self
-
-    def __exit__(self, *exc):
-        if self.enabled:  # None: the previous handler was not set from Python; the default is the best guess
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if self._previous is None else self._previous)
-
-
-def divergence_warning(divergence: Mapping[str, Any], population: Population, most: int = 4) -> str | None:
-    """One line naming the combinations with diverged members, how many and from which step; None if none."""
-    first = outputs.first_divergence(divergence)
-    if first.empty:
-        return None
-    per_combination = first.groupby(population.combination[first.index.to_numpy()])
-    parts = []
-    for c, steps in per_combination:
-        seeds = int(np.sum(population.combination == c))
-        where = f"{outputs.combination_label(population.combinations[c])}: " if population.swept else ""
-        parts.append(f"{where}{len(steps)} of {seeds} seeds from step {int(steps.min()):,}")
-    more = f"; and {len(parts) - most} more combinations" if len(parts) > most else ""
-    return (f"warning: {len(first):,} of {population.size:,} members diverged (their losses or parameters became NaN or inf): "
-            f"{'; '.join(parts[:most])}{more}; they are left out of the means (see divergence.csv); exit status {EXIT_DIVERGED}")
-
-
-def write_run_results(run_dir: Path, spec: RunSpec, population: Population, result: driver.RunResult) -> str:
-    """Tables, summary, plots, params and timings; then drop the checkpoint. Returns the summary's Markdown."""
-    config = spec.config
-    _, markdown = outputs.write_results(run_dir, result, population, f"{spec.name}: {config.env}", config.total_steps, spec.threshold)
-    checkpoint.save_params(run_dir, result.params)
-    checkpoint.write_json_atomic(run_dir / outputs.TIMINGS_FILE, result.timings)
-    checkpoint.remove_checkpoint(run_dir)  # every result is written: the resume point is no longer needed
-    return markdown
+    if not quiet:
+        for line in timing_lines(result.timings):
+            print(line)
+    print(f"results in {plan.run_dir}")
+    warning = outputs.divergence_warning(result.divergence, plan.population)
+    if warning is None:
+        return 0
+    sys.stdout.flush()  # the warning is the last line, after the summary
+    print(f"{warning}; exit status {EXIT_DIVERGED}", file=sys.stderr)
+    return EXIT_DIVERGED
 
 
 def _enable_compile_cache(args: argparse.Namespace) -> None:
@@ -646,7 +479,7 @@ def _enable_compile_cache(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The entry point; returns the exit status (0 done, 2 bad input, 130 interrupted)."""
+    """The entry point; returns the exit status (0 done, 2 bad input, 3 done with diverged members, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)

@@ -1,8 +1,11 @@
 """Run directories: a run's spec and ``config.json``, and the directory itself, claimed, locked and replaced safely.
 
-* **The spec.** ``python -m ddpg_jax.run`` writes a run's :class:`RunSpec` into
-  ``RUN_DIR/config.json``; ``--resume``, :mod:`ddpg_jax.evaluate` and
-  :mod:`ddpg_jax.render` read it back from there with :func:`read_run_dir`.
+* **The spec and its record.** ``python -m ddpg_jax.run`` writes a run's :class:`RunSpec`
+  into ``RUN_DIR/config.json``, with what else defines the run (:func:`run_record`: the
+  member table, the memory plan, the command, versions and devices; a resume adds an
+  entry, :func:`record_resume`); ``--resume``, :mod:`ddpg_jax.evaluate` and
+  :mod:`ddpg_jax.render` read it back from there with :func:`read_run_dir`, under the
+  current field names if an older version wrote it (:mod:`ddpg_jax.renamed`).
 * **Claims.** A new run directory is created by one exclusive ``mkdir`` (:func:`claim`):
   of several processes that want the same directory, exactly one gets it. Default names
   (``runs/<name>-<YYYYmmdd-HHMMSS>-<4 hex digits>``) draw another suffix when a name is
@@ -14,8 +17,8 @@
   included), so a lock is never stale, and the file is never deleted (deleting a lock
   file races with the next process that opens it).
 * **What --force may delete.** Only a run directory of this program: a directory with a
-  ``config.json`` whose every entry is one that a run writes (:data:`RUN_ENTRIES`,
-  :func:`check_out_dir`). It never deletes anything else, and ``--out`` is never ``.``,
+  ``config.json`` whose every entry is one that a run writes (:data:`RUN_ENTRIES`, composed
+  of the names that each writer exports as ``RUN_DIR_PATTERNS``; :func:`check_out_dir`). It never deletes anything else, and ``--out`` is never ``.``,
   the current directory or one of its parents, or a symbolic link.
 
 Every refusal is a :class:`RunDirError`, a :class:`UsageError`: one line for the user.
@@ -32,9 +35,9 @@ import shutil
 import socket
 import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
-from ddpg_jax import loggers, outputs
+from ddpg_jax import checkpoint, evaluate, loggers, outputs, render, renamed, sharding
 from ddpg_jax.config import Config
 from ddpg_jax.population import Population, make_population
 
@@ -44,16 +47,14 @@ except ImportError:  # Windows: no flock; run directories are still claimed atom
     fcntl = None
 
 LOCK_FILE = ".lock"
-CONFIG_FILE = outputs.CONFIG_FILE
+CONFIG_FILE = "config.json"
+RUN_DIR_PATTERNS = (re.escape(CONFIG_FILE), re.escape(LOCK_FILE))
 
-RUN_ENTRIES = tuple(re.compile(p) for p in (
-    # What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it;
-    # a directory holding anything else is not deleted by --force.
-    r"config\.json", r"timings\.json", r"summary\.md", r"(episodes|eval|losses|summary|divergence)\.(csv|parquet)",
-    r"learning_curves\.png", r"heatmap\.png", r"params", r"params\.orbax-checkpoint-tmp-\d+", r"checkpoint\.npz",
-    r"\.lock", r"\..+\.tmp",  # the lock, and the temporaries of interrupted atomic writes
-    r"gymnasium_eval(_\w+)?\.csv", r"gymnasium_summary(_\w+)?\.md", r"member_\d+\.(gif|mp4)",
-    *(re.escape(name) for name in loggers.RUN_DIR_ENTRIES.values()),  # --log tensorboard / wandb: their directories
+# What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it, as each
+# writer names it; a directory holding anything else is not deleted by --force.
+RUN_ENTRIES = tuple(re.compile(pattern) for pattern in (
+    *RUN_DIR_PATTERNS, *outputs.RUN_DIR_PATTERNS, *checkpoint.RUN_DIR_PATTERNS, *loggers.RUN_DIR_PATTERNS,
+    *evaluate.RUN_DIR_PATTERNS, *render.RUN_DIR_PATTERNS,
 ))
 
 
@@ -97,7 +98,7 @@ class RunSpec:
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> "RunSpec":
         return cls(
-            config=Config(**d["config"]),
+            config=Config(**renamed.migrate_config(d["config"])),
             sweep=dict(d["sweep"]),
             sweep_mode=d["sweep_mode"],
             tied=dict(d.get("tied", {})),
@@ -109,15 +110,64 @@ class RunSpec:
 
 
 def read_run_dir(run_dir: str | Path) -> tuple[RunSpec, dict]:
-    """The spec of an existing run and its whole config.json, for ``--resume``."""
+    """The spec of an existing run and its whole config.json (fields under their current names), for ``--resume``."""
     path = Path(run_dir) / CONFIG_FILE
     if not path.is_file():
         raise UsageError(f"{str(run_dir)!r} is not a run directory (it has no {CONFIG_FILE})")
     try:
-        record = json.loads(path.read_text())
+        record = renamed.migrate_record(json.loads(path.read_text()))
         return RunSpec.from_json(record), record
     except (ValueError, KeyError, TypeError) as e:
         raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
+
+
+# --------------------------------------------------------------------------- config.json
+MEMBER_TABLE_LIMIT = 10_000
+"""Up to this many members, config.json lists each one; beyond, it gives the rule that numbers them."""
+
+
+def member_record(spec: RunSpec, population: Population):
+    """config.json's ``members``: one entry per member, or for a huge population the rule (every table has the columns)."""
+    if population.size <= MEMBER_TABLE_LIMIT:
+        return population.member_table()
+    return {
+        "count": population.size,
+        "combinations": len(population.combinations),
+        "seeds_per_combination": spec.seeds,
+        "rule": "member k is combination k // seeds_per_combination of the sweep (see sweep, sweep_mode, tied) "
+                "with seed base_seed + k % seeds_per_combination; every table has member, combination, seed and the swept values",
+    }
+
+
+def run_record(spec: RunSpec, population: Population, config_file: str | Path, memory_plan: Mapping, command: Sequence[str]) -> dict:
+    """A new run's config.json: its spec, and what else a reader needs to know how it came about."""
+    return {
+        **spec.to_json(),
+        "config_file": str(Path(config_file).absolute()),
+        "members": member_record(spec, population),
+        "memory_plan": dict(memory_plan),
+        "command": list(command),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "environment": outputs.environment_info(),
+    }
+
+
+def record_resume(record: dict, command: Sequence[str]) -> None:
+    """Add this resume, and where it runs, to ``record``'s ``resumed`` entries."""
+    entry = {"at": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "command": list(command), "environment": outputs.environment_info()}
+    record.setdefault("resumed", []).append(entry)
+
+
+def resumed_elsewhere(record: Mapping) -> bool:
+    """Whether the last resume runs on other package versions or devices than the run started on (its results may differ)."""
+    here = record["resumed"][-1]["environment"]
+    return any(here[k] != record.get("environment", {}).get(k) for k in ("packages", "devices"))
+
+
+def write_record(run_dir: str | Path, record: Mapping) -> None:
+    """Write config.json atomically; in a multi-host run only process 0 writes, the others only compute."""
+    if sharding.is_writer():
+        checkpoint.write_json_atomic(Path(run_dir) / CONFIG_FILE, record)
 
 
 class RunDirError(UsageError):

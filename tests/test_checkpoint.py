@@ -23,7 +23,7 @@ if jax.config.jax_compilation_cache_dir is None:
 # 8 members in slices of 3 (the last padded), 3 chunks each: 9 chunks in all.
 CONFIG = Config(
     total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
-    max_episode_steps=200, eval_episodes=2, members_per_chunk=3,
+    max_episode_steps=200, eval_episodes=2, members_per_slice=3,
 )
 SWEEP = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
 
@@ -180,7 +180,7 @@ def test_slices_give_the_results_of_one_whole_population(population, uninterrupt
     training amplifies it over chunks; the first chunk's records agree to rounding, which a
     member trained with another member's seed or hyperparameters would not.
     """
-    whole = driver.run_population(CONFIG.replace(members_per_chunk=8), population)
+    whole = driver.run_population(CONFIG.replace(members_per_slice=8), population)
     for table in ("evaluations", "episodes"):
         a, b = getattr(uninterrupted, table), getattr(whole, table)
         order_a, order_b = (np.lexsort((t["step"], t["member"])) for t in (a, b))  # rows come slice by slice in a

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, driver, memory, outputs, run
+from ddpg_jax import checkpoint, driver, memory, outputs, progress, run
 from ddpg_jax.config import FIELDS
 from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
@@ -29,7 +29,7 @@ if jax.config.jax_compilation_cache_dir is None:
 TINY = """\
 from ddpg_jax import Config
 config = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
-                max_episode_steps=200, eval_episodes=2, members_per_chunk=3)
+                max_episode_steps=200, eval_episodes=2, members_per_slice=3)
 sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
 seeds = 2
 name = "tiny"
@@ -37,7 +37,7 @@ name = "tiny"
 
 
 # TINY's 4 members in one slice, swept over reward_scale (%s: the second value).
-REWARD_SCALES = TINY.replace("members_per_chunk=3)", ")").replace(
+REWARD_SCALES = TINY.replace("members_per_slice=3)", ")").replace(
     'sweep = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}', "sweep = {'reward_scale': [1.0, %s]}")
 
 
@@ -94,6 +94,7 @@ BAD_SETS = [
     (["--set", "total_steps=3e9"], "total_steps=3000000000: must fit in int32"),
     (["--memory-limit", "1KiB"], "one member needs ~123.7 KiB of device memory"),
     (["--memory-limit", "lots"], "argument --memory-limit: 'lots' is not a size"),
+    (["--set", "members_per_chunk=4"], "--set members_per_chunk=4: members_per_chunk was renamed members_per_slice"),
 ]
 
 
@@ -130,6 +131,10 @@ BAD_FILES = [
     ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'reward_scale': [1, 10**400]}\n", "overflows float32"),
     ("from ddpg_jax import Config\nconfig = Config(ou_mu=float('nan'))\n", "ou_mu=nan: must be a finite number"),
     ("from ddpg_jax import Config\nconfig = Config()\nsweep = {'critic_lr': [1e-3, float('inf')]}\n", "critic_lr=inf: must be a finite number"),
+    # A field's old name: one line that names the new one, however the file uses it.
+    ("from ddpg_jax import Config\nconfig = Config(members_per_chunk=4)\n", "cfg.py: members_per_chunk was renamed members_per_slice"),
+    ("from ddpg_jax import Config\nconfig = Config().replace(members_per_chunk=4)\n", "cfg.py: members_per_chunk was renamed members_per_slice"),
+    ("from ddpg_jax import Config\nconfig = Config()\nn = config.members_per_chunk\n", "cfg.py: members_per_chunk was renamed members_per_slice"),
 ]
 
 
@@ -313,11 +318,11 @@ def test_a_config_file_named_with_spaces_or_unicode_names_its_run_portably(tmp_p
 def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_compactly(tmp_path, capsys):
     """A million members (4 combinations x 250,000 seeds) of TINY: sliced to what fits, its config.json a few KB."""
     out = tmp_path / "out"
-    argv = [str(write_config(tmp_path)), "--seeds", "250000", "--set", "members_per_chunk=0", "--out", str(out), "--memory-limit", "2GiB"]
+    argv = [str(write_config(tmp_path)), "--seeds", "250000", "--set", "members_per_slice=0", "--out", str(out), "--memory-limit", "2GiB"]
     plan = run.prepare(run.build_parser().parse_args(argv), argv)
     per_member = memory.member_estimate(plan.trainer).total
     budget = 2 * 2**30
-    chosen = plan.spec.config.members_per_chunk
+    chosen = plan.spec.config.members_per_slice
     assert 0 < chosen <= budget // per_member < chosen + 1  # as many as fit, the run's own from now on
     assert plan.record["memory_plan"]["slices"] == -(-1_000_000 // chosen) > 1
     assert plan.record["members"]["count"] == 1_000_000 and len(json.dumps(plan.record)) < 20_000
@@ -359,7 +364,7 @@ def test_run_directory_layout(finished_run):
     assert checkpoint.CHECKPOINT_FILE not in names  # removed once the results are complete
 
     record = json.loads((finished_run / "config.json").read_text())
-    assert record["config"]["members_per_chunk"] == 3 and record["seeds"] == 2
+    assert record["config"]["members_per_slice"] == 3 and record["seeds"] == 2
     assert record["sweep"] == {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
     assert len(record["members"]) == 8 and record["members"][5] == {"member": 5, "combination": 2, "seed": 1, "ou_max_sigma": 0.6, "critic_lr": 1e-3}
     assert record["environment"]["packages"]["jax"] == jax.__version__ and record["environment"]["devices"]
@@ -391,7 +396,7 @@ def test_every_file_of_a_run_has_one_mode_and_its_json_is_standard(finished_run)
 
 @pytest.mark.slow
 def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, monkeypatch, finished_run):
-    class CtrlCAfterFourChunks(run.ProgressBar):
+    class CtrlCAfterFourChunks(progress.ProgressBar):
         calls = 0
 
         def __call__(self, step, metrics):
@@ -402,7 +407,7 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
 
     out = tmp_path / "run"
     with monkeypatch.context() as patch:
-        patch.setattr(run, "ProgressBar", CtrlCAfterFourChunks)
+        patch.setattr(run, "ProgressBar", CtrlCAfterFourChunks)  # the name the command line draws its bar with
         assert run.main([str(write_config(tmp_path)), "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert "4 of 9 chunks checkpointed" in err and f"--resume {out}" in err
@@ -424,17 +429,17 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
 
 @pytest.mark.slow
 def test_a_population_larger_than_the_device_is_sliced_automatically(tmp_path, capsys, finished_run):
-    """Room for 3.5 members (--memory-limit): TINY's 8 with members_per_chunk=0 ("as many as fit") run in
-    slices of 3, exactly as finished_run's explicit members_per_chunk=3, and resume like any run."""
+    """Room for 3.5 members (--memory-limit): TINY's 8 with members_per_slice=0 ("as many as fit") run in
+    slices of 3, exactly as finished_run's explicit members_per_slice=3, and resume like any run."""
     config = write_config(tmp_path)
     room = int(3.5 * memory.member_estimate(make_train(run.load_config_file(config).config)).total)
     out = tmp_path / "run"
-    argv = [str(config), "--out", str(out), "--set", "members_per_chunk=0", "--memory-limit", str(room)]
+    argv = [str(config), "--out", str(out), "--set", "members_per_slice=0", "--memory-limit", str(room)]
     assert run.main([*argv, "--time-limit", "1e-6"]) == 130  # stopped after its first chunk, with a checkpoint
     err = capsys.readouterr().err
-    assert "8 members do not fit in" in err and "3 slices of 3 (members_per_chunk=3)" in err and "slice 1/3" in err
+    assert "8 members do not fit in" in err and "3 slices of 3 (members_per_slice=3)" in err and "slice 1/3" in err
     record = json.loads((out / "config.json").read_text())
-    assert record["config"]["members_per_chunk"] == 3 and record["memory_plan"]["requested_members_per_chunk"] == 0
+    assert record["config"]["members_per_slice"] == 3 and record["memory_plan"]["requested_members_per_slice"] == 0
     assert run.main(["--resume", str(out)]) == 0
     for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
@@ -482,6 +487,37 @@ def test_a_time_limit_stops_at_a_chunk_boundary_with_a_checkpoint(tmp_path, caps
     assert trained == agent_steps_trained_after(1)  # it did not start over
     for name in ("episodes.csv", "eval.csv", "summary.csv"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
+
+
+def _under_old_names(config: dict) -> dict:
+    """A config dict as versions before the rename wrote it."""
+    return {("members_per_chunk" if name == "members_per_slice" else name): value for name, value in config.items()}
+
+
+@pytest.mark.slow
+def test_a_run_stopped_under_old_field_names_resumes_to_the_uninterrupted_results(tmp_path, capsys, finished_run):
+    """config.json and the checkpoint of a run stopped by an older version say members_per_chunk=3: --resume reads both
+    under members_per_slice (else the checkpoint would belong to "another run") and ends as the uninterrupted run."""
+    out = tmp_path / "run"
+    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--quiet"]) == 130
+    record = json.loads((out / "config.json").read_text())
+    record["config"] = _under_old_names(record["config"])
+    record["memory_plan"] = {k.replace("members_per_slice", "members_per_chunk"): v for k, v in record["memory_plan"].items()}
+    (out / "config.json").write_text(json.dumps(record))
+    arrays, meta = checkpoint.load_checkpoint(out)
+    meta["config"] = _under_old_names(meta["config"])
+    checkpoint.save_checkpoint(out, arrays, {k: v for k, v in meta.items() if k != "format"})
+    assert record["config"]["members_per_chunk"] == meta["config"]["members_per_chunk"] == 3 and "members_per_slice" not in json.dumps(meta)
+    capsys.readouterr()
+
+    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    assert "error" not in capsys.readouterr().err
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
+        assert (out / name).read_text() == (finished_run / name).read_text(), name
+    jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
+    assert json.loads((out / "timings.json").read_text())["agent_steps_trained"] == agent_steps_trained_after(1)
+    rewritten = json.loads((out / "config.json").read_text())  # the resume wrote it back under the current names
+    assert rewritten["config"]["members_per_slice"] == 3 and "members_per_chunk" not in json.dumps(rewritten)
 
 
 @pytest.mark.slow
@@ -550,7 +586,7 @@ def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
     import io
 
     stream = io.StringIO()
-    bar = run.ProgressBar(stream=stream, width=10)
+    bar = progress.ProgressBar(stream=stream, width=10)
     metrics = {
         "agent_steps": 12_000, "agent_steps_start": 6_000, "agent_steps_total": 24_000, "env_steps": 1_000,
         "env_steps_total": 3_000, "slice": 1, "num_slices": 3, "members": 3,

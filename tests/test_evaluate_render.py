@@ -67,15 +67,15 @@ def _best_actor_is_final(params) -> list[bool]:
     return [all(np.array_equal(a[m], b[m]) for a, b in zip(final, best)) for m in range(final[0].shape[0])]
 
 
-def test_evaluate_best_policy(run_dir):
-    """--policy best evaluates each member's best-evaluation actor, beside its in-JAX best eval."""
-    assert evaluate.main([str(run_dir), "--episodes", "1", "--policy", "best"]) == 0
+def test_evaluate_best_actor(run_dir):
+    """--actor best evaluates each member's best-evaluation actor, beside its in-JAX best eval."""
+    assert evaluate.main([str(run_dir), "--episodes", "1", "--actor", "best"]) == 0
     best_df = pd.read_csv(run_dir / "gymnasium_eval_best.csv").set_index("member")
     final_df = evaluate.evaluate_run(run_dir, episodes=1).set_index("member")  # same seeds as the CLI's default
     assert len(best_df) == 4
     same_actor = _best_actor_is_final(load_params(run_dir))
-    assert not all(same_actor)  # some member's best evaluation was not its last: the two policies differ there
-    for m in range(4):  # deterministic policies on the same episodes: equal returns exactly when the actors are equal
+    assert not all(same_actor)  # some member's best evaluation was not its last: the two actors differ there
+    for m in range(4):  # deterministic actors on the same episodes: equal returns exactly when the actors are equal
         assert (best_df.loc[m, "return"] == final_df.loc[m, "return"]) == same_actor[m], m
     best = evaluate.summarise(best_df.reset_index(), run_dir, 90.0, "best")["in-JAX best eval"]
     final = evaluate.summarise(final_df.reset_index(), run_dir, 90.0, "final")["in-JAX final eval"]
@@ -83,17 +83,54 @@ def test_evaluate_best_policy(run_dir):
     assert "in-JAX best eval" in (run_dir / "gymnasium_summary_best.md").read_text()
 
 
+def test_policy_is_the_hidden_old_name_of_actor(run_dir, capsys):
+    """Commands written before --actor still run (--policy best is --actor best); --help names only --actor."""
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    evaluate.add_actor_argument(parser, best="its best")
+    assert parser.parse_args([]).actor == "final" and parser.parse_args(["--policy", "best"]).actor == "best"
+    assert "--actor" in parser.format_help() and "--policy" not in parser.format_help()
+    assert parser.parse_args(["--actor", "final", "--policy", "best"]).actor == "best"  # the last one given wins, as for any option
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--policy", "worst"])
+    capsys.readouterr()
+    assert evaluate.main([str(run_dir), "--episodes", "1", "--member", "0", "--policy", "best"]) == 0
+    assert "(best actor)" in (run_dir / "gymnasium_summary_best.md").read_text()
+
+
+def test_a_run_written_under_old_field_names_still_evaluates_and_renders(run_dir, tmp_path, capsys):
+    """A config.json that says members_per_chunk (the old name of members_per_slice) is read under the new name."""
+    import shutil
+
+    old = tmp_path / "old_run"
+    shutil.copytree(run_dir, old)
+    record = json.loads((old / "config.json").read_text())
+    record["config"] = {("members_per_chunk" if k == "members_per_slice" else k): v for k, v in record["config"].items()}
+    record["config"]["members_per_chunk"] = 3  # slices do not change an evaluation; a value other than the default shows it is read
+    record["memory_plan"] = {k.replace("members_per_slice", "members_per_chunk"): v for k, v in record["memory_plan"].items()}
+    (old / "config.json").write_text(json.dumps(record))
+    assert "members_per_slice" not in json.dumps(record)
+    spec, migrated = read_run_dir(old)
+    assert spec.config.members_per_slice == 3 and "members_per_chunk" not in json.dumps(migrated)
+    assert migrated["memory_plan"]["requested_members_per_slice"] == record["memory_plan"]["requested_members_per_chunk"]
+    assert evaluate.main([str(old), "--episodes", "1", "--member", "1"]) == 0
+    assert "error" not in capsys.readouterr().err
+    assert render.main([str(old), "--member", "1", "--steps", "4", "--every", "2"]) == 0
+    assert (old / "member_1.gif").is_file()
+
+
 def test_evaluate_refuses_zero_episodes(run_dir, capsys):
     assert evaluate.main([str(run_dir), "--episodes", "0"]) == 2
     assert "--episodes must be >= 1" in capsys.readouterr().err
 
 
-def test_render_best_policy_rolls_out_the_best_actor(run_dir, tmp_path):
+def test_render_best_actor_rolls_out_the_best_actor(run_dir, tmp_path):
     spec, _ = read_run_dir(run_dir)
     params = load_params(run_dir)
     member = _best_actor_is_final(params).index(False)
-    totals = {policy: render.render_member(run_dir, member, tmp_path / f"{policy}.gif", steps=60, every=30, policy=policy)[1]
-              for policy in ("final", "best")}
+    totals = {actor: render.render_member(run_dir, member, tmp_path / f"{actor}.gif", steps=60, every=30, actor=actor)[1]
+              for actor in ("final", "best")}
     _, best_total = render.rollout(make_train(spec.config), jax.tree.map(lambda x: np.asarray(x)[member], params["best_actor"]), 60, 0)
     assert totals["best"] == pytest.approx(best_total) and totals["best"] != totals["final"]
 

@@ -53,6 +53,7 @@ def test_chunk_scalars_leave_diverged_members_out_of_the_combination_means():
     assert scalars["eval/return/combination_0/mean"] == 1.5 and scalars["eval/return/combination_0/seeds"] == 2
     assert scalars["eval/return/combination_1/mean"] == 4.5 and scalars["eval/return/combination_1/seeds"] == 2
     assert scalars["losses/critic_loss/combination_0/mean"] == 1.5
+    assert scalars["eval/return/mean"] == 3.0  # the population's: members 0, 1, 3 and 4
     logged = []
     chunk_logger = loggers.ChunkLogger([type("L", (), {"log": lambda self, step, s: logged.append(s)})()], population)
     chunk_logger(600, {"env_steps": 200, "records": records, "diverged_members": [2, 5]})
@@ -84,6 +85,7 @@ def _expected_scalars(run_dir) -> dict[tuple[str, int], float]:
     members = json.loads((run_dir / "config.json").read_text())["members"]
     combination_1 = [m["member"] for m in members if m["combination"] == 1]
     want[("eval/return/combination_1/mean", 400)] = evals.loc[combination_1, 400].mean()
+    want.update({("eval/return/mean", s): evals.xs(s, level="step").mean() for s in (200, 400)})  # the population's
     return want
 
 
@@ -102,6 +104,11 @@ def test_tensorboard_event_files_hold_the_records_and_the_config(logged_run):
     hparams = plugin_data_pb2.HParamsPluginData.FromString(start).session_start_info.hparams
     assert hparams["tau"].number_value == pytest.approx(0.01) and hparams["algorithm"].string_value == "ddpg"
     assert hparams["hidden_sizes"].string_value == "8,8" and json.loads(hparams["sweep"].string_value) == {"tau": [0.01, 0.1]}
+    # The HParams dashboard's metric column shows the scalars of the metric's tag in the same run: they must be logged.
+    experiment = plugin_data_pb2.HParamsPluginData.FromString(events.PluginTagToContent("hparams")["_hparams_/experiment"]).experiment
+    (metric,) = [info.name.tag for info in experiment.metric_infos]
+    assert metric in events.Tags()["scalars"] and [e.step for e in events.Scalars(metric)] == [200, 400]
+    np.testing.assert_allclose([got[(metric, s)] for s in (200, 400)], [want[("eval/return/mean", s)] for s in (200, 400)], rtol=1e-5)
     text = events.Tensors("config/text_summary")[0].tensor_proto.string_val[0].decode()
     assert '"name": "logged"' in text
 

@@ -60,7 +60,7 @@ def budget(members: float) -> memory.Budget:
 
 
 @pytest.mark.parametrize("members, per_device, devices, requested, chosen, slices", [
-    (8, 100, 1, 0, 0, 1),  # fits: one slice, members_per_chunk stays 0
+    (8, 100, 1, 0, 0, 1),  # fits: one slice, members_per_slice stays 0
     (8, 3.5, 1, 0, 3, 3),  # 3 fit: slices of 3, 3 and 2
     (8, 3.5, 1, 2, 2, 4),  # a request that fits is kept
     (8, 3.5, 1, 5, 3, 3),  # one that does not is lowered
@@ -71,18 +71,18 @@ def budget(members: float) -> memory.Budget:
 ])
 def test_plan_picks_the_largest_slices_that_fit(members, per_device, devices, requested, chosen, slices):
     plan = memory.plan(members, ESTIMATE, budget(per_device), devices, requested)
-    assert (plan.members_per_chunk, plan.num_slices) == (chosen, slices)
+    assert (plan.members_per_slice, plan.num_slices) == (chosen, slices)
     padded = -(-plan.slice_size // devices) * devices
     assert padded // devices * ESTIMATE.total <= budget(per_device).per_device  # every device's share fits
     assert f"{members:,} members" in plan.describe() and plan.to_json()["slices"] == slices
 
 
 def test_plan_refuses_only_when_one_member_does_not_fit():
-    assert memory.plan(10, ESTIMATE, budget(1), 1, 0).members_per_chunk == 1
+    assert memory.plan(10, ESTIMATE, budget(1), 1, 0).members_per_slice == 1
     with pytest.raises(memory.DoesNotFit, match=r"one member needs ~1000 B of device memory .* more than the 999 B there is \(a test\)"):
         memory.plan(10, ESTIMATE, memory.Budget(999, "a test"), 1, 0)
     unknown = memory.plan(10, ESTIMATE, None, 1, 3)  # no budget known: as asked
-    assert unknown.members_per_chunk == 3 and "unknown" in unknown.describe()
+    assert unknown.members_per_slice == 3 and "unknown" in unknown.describe()
 
 
 def test_sizes_and_budgets():
