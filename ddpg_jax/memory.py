@@ -20,7 +20,9 @@ The budget is the device's free memory (``memory_stats``) with 10% headroom, or 
 CPU half the available host memory (cgroup limits included; a checkpoint copies the
 state once more), shared by all CPU devices. ``--memory-limit`` overrides it, e.g. to plan for a smaller device.
 :func:`plan` then picks the members per slice: the whole population if it fits, else
-as many as fit, a multiple of the device count.
+as many as fit, a multiple of the device count (:func:`plan_for_devices`: for this
+process's devices, and process 0's plan on every host). A resumed run keeps its slices;
+:func:`resume_warning` says when they may not fit where it resumes.
 """
 
 from __future__ import annotations

@@ -129,8 +129,8 @@ def _check_config_file_names(path, namespace) -> None:
 # --------------------------------------------------------------------------- --set
 def parse_value(name: str, text: str) -> Any:
     """``text`` as a value of field ``name``, typed by the field's default."""
-    if renamed.message(name):
-        raise UsageError(f"--set {name}={text}: {renamed.message(name)}")
+    if (why := renamed.message(name)) is not None:
+        raise UsageError(f"--set {name}={text}: {why}")
     check_field_name(name)
     kind = type(FIELDS[name].default)
     try:

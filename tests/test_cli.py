@@ -599,6 +599,32 @@ def test_progress_bar_prints_one_line_per_chunk_off_a_terminal():
     assert line.startswith("[#####-----]  50% | slice 2/3 | 1,000/3,000 env steps | 15.3k agent-steps/s | eval -1.23 | train - |")
 
 
+def test_timing_lines_give_this_calls_throughput_and_after_a_resume_the_whole_runs():
+    call = {"chunks": 4.0, "first_chunk": 2.5, "total": 5.0, "agent_steps_trained": 60_000}
+    assert progress.timing_lines({**call, "run": {"calls": 1}}) == [
+        "60,000 agent-steps in 5.0 s (15.0k agent-steps/s; first chunk 2.5 s, compilation included)"]
+    resumed = progress.timing_lines({**call, "run": {"calls": 2, "agent_steps_trained": 90_000, "total": 7.31}})
+    assert resumed[1] == "the whole run, over 2 calls: 90,000 agent-steps in 7.3 s"
+    assert progress.timing_lines({**call, "chunks": 0.0, "run": {"calls": 2}}) == []  # nothing trained in this call
+
+
+def test_sigterm_and_the_time_limit_ask_to_stop_at_the_chunk_boundary(capsys):
+    from ddpg_jax.stopping import StopAtChunkBoundary
+
+    before = signal.getsignal(signal.SIGTERM)
+    with StopAtChunkBoundary(time_limit=3600) as stop:
+        assert not stop() and stop.reason() == "interrupted"  # Ctrl-C: neither asked
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop() and stop.reason() == "stopped by SIGTERM"
+        with pytest.raises(KeyboardInterrupt, match="second SIGTERM"):
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) == before and "stopping after this chunk" in capsys.readouterr().err
+    late = StopAtChunkBoundary(time_limit=1e-9, catch_sigterm=False)
+    with late:
+        assert signal.getsignal(signal.SIGTERM) == before  # --distributed: SIGTERM is left alone
+    assert late() and late.reason() == "stopped at --time-limit"
+
+
 @pytest.mark.slow
 def test_compare_draws_runs_side_by_side_and_refuses_an_unfinished_one(finished_run, tmp_path, capsys):
     import importlib.util
