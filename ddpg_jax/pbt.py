@@ -216,3 +216,51 @@ def copy_members(members, parent: jax.Array, copy_buffer: bool, step: jax.Array)
     forked = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, step), i))(copied.key, index)
     kept = (parent == index).reshape((-1,) + (1,) * (forked.ndim - 1))
     return copied._replace(key=jnp.where(kept, members.key, forked))
+
+
+# --------------------------------------------------------------------------- what a run leaves behind
+def lineage(pbt_rows: Mapping[str, np.ndarray], member: int) -> list[tuple[int, int]]:
+    """``[(step, ancestor), ...]`` from step 0: whose state ``member`` carried from each step on.
+
+    ``pbt_rows`` is the ``pbt`` table (one row per replaced member per exploit step). The
+    first entry is ``(0, initial member)``; each later one an exploit step at which the
+    line was copied from another member."""
+    steps, members, parents = (np.asarray(pbt_rows[c]) for c in ("step", "member", "parent"))
+    line, current = [], int(member)
+    for step in sorted(set(steps.tolist()), reverse=True):
+        here = np.flatnonzero((steps == step) & (members == current))
+        if here.size:
+            line.append((int(step), current))
+            current = int(parents[here[0]])
+    return [(0, current), *reversed(line)]
+
+
+def member_schedule(hparams_rows: Mapping[str, np.ndarray], pbt_rows: Mapping[str, np.ndarray], member: int,
+                    fields: tuple[str, ...]) -> dict:
+    """``member``'s hyperparameters over training, as a schedule a plain run can replay (``schedule`` in a config file).
+
+    ``hparams_rows`` (the ``hyperparameters`` table) holds each member's values from every
+    step at which they changed (step 0 included). Along the member's :func:`lineage`, the
+    values in force at a step are those of the ancestor whose state the line carried then.
+    Returns ``{"member", "steps", "values": {field: [...]}}``: ``values[f][i]`` from ``steps[i]`` on."""
+    steps, members = np.asarray(hparams_rows["step"]), np.asarray(hparams_rows["member"])
+    line = lineage(pbt_rows, member)
+    starts = [s for s, _ in line]
+
+    def values_at(ancestor: int, step: int) -> dict:
+        rows = np.flatnonzero((members == ancestor) & (steps <= step))
+        row = rows[np.lexsort((rows, steps[rows]))[-1]]  # the latest change at or before ``step`` (the last row of that step)
+        return {f: float(hparams_rows[f][row]) for f in fields}
+
+    points = set(starts)
+    for i, (start, ancestor) in enumerate(line):
+        end = starts[i + 1] if i + 1 < len(line) else math.inf
+        points.update(int(t) for t in steps[(members == ancestor) & (steps > start) & (steps < end)])
+    schedule_steps, values = [], []
+    for t in sorted(points):
+        ancestor = line[max(i for i, s in enumerate(starts) if s <= t)][1]
+        v = values_at(ancestor, t)
+        if not values or v != values[-1]:
+            schedule_steps.append(t)
+            values.append(v)
+    return {"member": int(member), "steps": schedule_steps, "values": {f: [v[f] for v in values] for f in fields}}

@@ -108,3 +108,33 @@ def test_the_block_round_trips_through_json():
     pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=3, copy_buffer=False, seed=7)
     validate(pbt, CONFIG)
     assert PBT.from_json(pbt.to_json()) == pbt
+
+
+def synthetic_tables():
+    """Four members; at step 100 member 3 copies 0 (theta 0.4 -> 0.5); at 200 member 0 copies 3 (0.5 -> 0.6)
+    and member 1 copies 3 (0.5 -> 0.4)."""
+    pbt_rows = {"step": np.array([100, 200, 200]), "member": np.array([3, 0, 1]), "parent": np.array([0, 3, 3])}
+    hp = {"member": np.array([0, 1, 2, 3, 3, 0, 1]), "step": np.array([0, 0, 0, 0, 100, 200, 200]),
+          "ou_theta": np.array([0.4, 0.1, 0.2, 0.3, 0.5, 0.6, 0.4]), "tau": np.full(7, 0.01)}
+    return hp, pbt_rows
+
+
+def test_lineage_traces_every_member_back_to_an_initial_member():
+    hp, pbt_rows = synthetic_tables()
+    from ddpg_jax.pbt import lineage
+
+    assert lineage(pbt_rows, 0) == [(0, 0), (100, 3), (200, 0)]  # 0 -> copied into 3 at 100 -> copied back into 0 at 200
+    assert lineage(pbt_rows, 1) == [(0, 0), (100, 3), (200, 1)]
+    assert lineage(pbt_rows, 2) == [(0, 2)]
+    for member in range(4):
+        assert lineage(pbt_rows, member)[0][0] == 0 and lineage(pbt_rows, member)[0][1] in range(4)
+
+
+def test_the_schedule_follows_the_lineage():
+    hp, pbt_rows = synthetic_tables()
+    from ddpg_jax.pbt import member_schedule
+
+    s = member_schedule(hp, pbt_rows, 0, ("ou_theta", "tau"))
+    assert s["steps"] == [0, 100, 200]
+    np.testing.assert_allclose(s["values"]["ou_theta"], [0.4, 0.5, 0.6])  # 0's values, then 3's copy of them, then 0's again
+    assert member_schedule(hp, pbt_rows, 2, ("ou_theta",)) == {"member": 2, "steps": [0], "values": {"ou_theta": [0.2]}}
