@@ -45,12 +45,12 @@ part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA clos
 }
 part_first() {  # everything #24 needs, in one call of about 7 minutes: the kernel, then the trainer on it
     python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
-    run kernel_grid 150 python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json" --steps 500 \
-        --variants 128x4,32x1,64x2,128x1,256x4 --batches 1,256,4096,16384
+    run kernel_grid "${GRID_S:-150}" python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json" --steps 500 \
+        --variants "${VARIANTS:-128x4,32x1,64x2,128x1,256x4}" --batches "${BATCHES:-1,256,4096,16384}"
     run kernel_auto 45 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
-    run trainer 170 python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
+    run trainer "${TRAINER_S:-170}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
         --populations 1,1024,4096 --chunk-steps 500 --json "$out/trainer.json"
-    run kernels 45 python3 benchmarks/op_profile.py --program physics --physics kernel --population 1 --steps 200 --executions 2
+    run kernels "${KERNELS_S:-45}" python3 benchmarks/op_profile.py --program physics --physics kernel --population 1 --steps 200 --executions 2
 }
 part_physics() {  # the closed form as one Pallas kernel per env step, at batches 1 and 4096, Gymnasium beside it
     # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)

@@ -264,3 +264,127 @@ def member_schedule(hparams_rows: Mapping[str, np.ndarray], pbt_rows: Mapping[st
             schedule_steps.append(t)
             values.append(v)
     return {"member": int(member), "steps": schedule_steps, "values": {f: [v[f] for v in values] for f in fields}}
+
+
+# --------------------------------------------------------------------------- a replayed schedule
+@dataclasses.dataclass(frozen=True)
+class Schedule:
+    """Hyperparameters that change at given steps: ``values[field][i]`` holds from ``steps[i]`` on, for every member.
+
+    What ``pbt_schedule.json`` holds (a PBT run's best member, :func:`member_schedule`) and
+    what a plain run replays (``schedule = "RUN_DIR/pbt_schedule.json"`` in a config file)."""
+
+    steps: tuple  # environment steps, increasing, multiples of eval_every
+    values: Mapping[str, tuple]  # sweepable field -> one value per step
+
+    @classmethod
+    def from_json(cls, d: Mapping) -> "Schedule":
+        if not isinstance(d, Mapping) or not {"steps", "values"} <= set(d):
+            raise ConfigError("a schedule is a dict (or JSON file) with 'steps' and 'values' (field -> one value per step)")
+        if not isinstance(d["values"], Mapping) or not all(isinstance(v, (list, tuple)) for v in d["values"].values()):
+            raise ConfigError("a schedule's 'values' must map each field to a list of values, one per step")
+        return cls(tuple(d["steps"]), {k: tuple(v) for k, v in d["values"].items()})
+
+    def to_json(self) -> dict:
+        return {"steps": list(self.steps), "values": {k: list(v) for k, v in self.values.items()}}
+
+    def at(self, step: int) -> dict:
+        """The values that take effect at ``step`` (empty if none)."""
+        return {f: float(v[self.steps.index(step)]) for f, v in self.values.items()} if step in self.steps else {}
+
+
+def validate_schedule(schedule, config: Config, swept: tuple = ()) -> None:
+    """Raise :class:`ConfigError` (one line) for a schedule that cannot be replayed by ``config``'s run."""
+    steps = schedule.steps
+    if not steps or any(isinstance(s, bool) or not isinstance(s, int) for s in steps):
+        raise ConfigError(f"a schedule's steps must be a non-empty list of integers, got {list(steps)!r}")
+    if any(b <= a for a, b in zip(steps, steps[1:])) or steps[0] < 0:
+        raise ConfigError(f"a schedule's steps must increase from 0 or more, got {list(steps)!r}")
+    late = [s for s in steps if s % config.eval_every or s >= config.total_steps]
+    if late:
+        raise ConfigError(f"schedule step {late[0]} must be a multiple of eval_every={config.eval_every} below "
+                          f"total_steps={config.total_steps} (changes fall between chunks)")
+    if not schedule.values:
+        raise ConfigError("a schedule must give at least one field's values")
+    for name, values in schedule.values.items():
+        check_field_name(name)
+        if name not in SWEEPABLE_FIELDS:
+            raise ConfigError(f"schedule field {name!r} is a static field; a schedule sets sweepable fields")
+        if name in swept:
+            raise ConfigError(f"schedule field {name!r} is also swept: a member's value cannot come from both")
+        if len(values) != len(steps):
+            raise ConfigError(f"schedule field {name!r} has {len(values)} values for {len(steps)} steps")
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"schedule field {name!r}: value {v!r} must be a number")
+            try:
+                config.replace(**{name: float(v)})
+            except ConfigError as e:
+                raise ConfigError(f"schedule field {name!r}: {e}") from None
+
+
+# --------------------------------------------------------------------------- one slice's hyperparameters over training
+class Change(NamedTuple):
+    """What happens to a slice's ``n`` real members between two chunks."""
+
+    parent: np.ndarray  # [n] int: whose state each member takes (itself: kept)
+    hparams: dict  # field -> [n] float32: every sweepable field from now on
+    changed: np.ndarray  # [n] bool: whose hyperparameters differ from before
+    pbt_rows: dict  # the pbt table's rows of this step (empty without an exploit)
+
+
+def change_at(step: int, live: Mapping[str, np.ndarray], members: np.ndarray, slice_index: int, pbt: PBT | None,
+              schedule: Schedule | None, member_fitness) -> Change | None:
+    """The change after the chunk that ends at ``step`` (environment steps per member), or None.
+
+    ``live`` holds the slice's hyperparameters now, ``members`` the population ids of its
+    real members, ``member_fitness()`` their fitness (asked only at an exploit step). The
+    decisions draw from ``numpy.random.default_rng([pbt.seed, slice_index, step])``: a
+    resumed run redraws them exactly, with no generator state to keep."""
+    hparams = {f: np.asarray(v, np.float32).copy() for f, v in live.items()}
+    for name, value in (schedule.at(step) if schedule is not None else {}).items():
+        hparams[name][:] = np.float32(value)
+    parent, pbt_rows = np.arange(len(members)), {}
+    if pbt is not None and step % pbt.interval == 0:
+        score = np.asarray(member_fitness(), np.float64)
+        decision = exploit_and_explore(np.random.default_rng([pbt.seed, slice_index, step]), score, hparams, pbt)
+        parent, hparams = decision.parent, decision.hparams
+        pbt_rows = exploit_rows(step, members, decision, live, pbt)
+    changed = np.zeros(len(members), bool)
+    for f in hparams:
+        changed |= hparams[f] != np.asarray(live[f], np.float32)
+    if not changed.any() and np.array_equal(parent, np.arange(len(members))):
+        return None
+    return Change(parent, hparams, changed, pbt_rows)
+
+
+def exploit_rows(step: int, members: np.ndarray, decision: Decision, before: Mapping[str, np.ndarray], pbt: PBT) -> dict:
+    """The ``pbt`` table's rows for one exploit step: one per replaced member (see :func:`pbt_columns`)."""
+    child = np.flatnonzero(decision.replaced)
+    rows = {"step": np.full(child.size, step, np.int64), "member": members[child], "parent": members[decision.parent[child]],
+            "fitness": decision.fitness[child], "parent_fitness": decision.fitness[decision.parent[child]]}
+    for name in pbt.explore:
+        rows[f"{name}_before"] = np.asarray(before[name], np.float32)[child]
+        rows[f"{name}_after"] = decision.hparams[name][child]
+    return rows
+
+
+def pbt_columns(pbt: PBT | None) -> dict:
+    """The ``pbt`` table's columns and dtypes (``pbt.csv``)."""
+    if pbt is None:
+        return {}
+    columns = {"step": np.int64, "member": np.int32, "parent": np.int32, "fitness": np.float64, "parent_fitness": np.float64}
+    for name in pbt.explore:
+        columns.update({f"{name}_before": np.float32, f"{name}_after": np.float32})
+    return columns
+
+
+HPARAM_COLUMNS = {"member": np.int32, "step": np.int64, **{name: np.float32 for name in SWEEPABLE_FIELDS}}
+"""The ``hyperparameters`` table (``hyperparameters.csv``): each member's values from each step at which they changed."""
+
+
+def hparam_rows(step: int, members: np.ndarray, hparams: Mapping[str, np.ndarray], which: np.ndarray | None = None) -> dict:
+    """Rows of the ``hyperparameters`` table for ``members[which]`` (all when None) from ``step`` on."""
+    which = np.arange(len(members)) if which is None else np.flatnonzero(which)
+    return {"member": members[which], "step": np.full(which.size, step, np.int64),
+            **{f: np.asarray(hparams[f], np.float32)[which] for f in SWEEPABLE_FIELDS}}
