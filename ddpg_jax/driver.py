@@ -11,6 +11,12 @@ environment steps, and between two calls (never inside one) it
    atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly;
 3. calls ``progress_fn(step, metrics)`` (the Brax contract).
 
+Between two chunks a run may also change its members' hyperparameters (:mod:`ddpg_jax.pbt`):
+a replayed ``schedule`` sets them at given steps, and population-based training
+(``pbt``) copies the best members' states over the worst and perturbs their values.
+Then the ``hyperparameters`` table records each member's values from each step they
+changed at, and the ``pbt`` table each copy.
+
 A population larger than ``config.members_per_slice`` runs in *slices* of that many
 members, one after the other. The last slice is padded (its last member repeated) to
 the same size, so that every slice reuses one compile; padding is dropped from the
@@ -35,8 +41,9 @@ import jax
 import numpy as np
 
 from ddpg_jax import checkpoint as ckpt
+from ddpg_jax import pbt as pbt_lib
 from ddpg_jax import renamed
-from ddpg_jax.config import SWEEPABLE_FIELDS, Config
+from ddpg_jax.config import SWEEPABLE_FIELDS, Config, HParams
 from ddpg_jax.population import Population
 from ddpg_jax.sharding import is_writer, make_mesh, pad_members, shard_trainer, to_host
 from ddpg_jax.train import ChunkMetrics, Trainer, make_train, member_keys
@@ -56,10 +63,18 @@ DIVERGENCE_COLUMNS = {"member": np.int32, "step": np.int64}
 BEST_ACTOR = "best_actor"  # params/'s copy of each member's acting network at its best in-JAX evaluation (the name old runs have)
 
 
-def tables(metrics: type) -> dict[str, dict]:
-    """Every table's columns and dtypes, the losses' from the algorithm's ``metrics`` NamedTuple type."""
+def tables(metrics: type, pbt=None, schedule=None) -> dict[str, dict]:
+    """Every table's columns and dtypes, the losses' from the algorithm's ``metrics`` NamedTuple type.
+
+    A run whose hyperparameters change (a ``pbt`` block or a ``schedule``) also keeps the
+    ``hyperparameters`` table, and with ``pbt`` the ``pbt`` table (:mod:`ddpg_jax.pbt`)."""
     losses = {**LOSS_KEYS, **{name: np.float32 for name in metrics._fields}}
-    return {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": losses, "divergence": DIVERGENCE_COLUMNS}
+    schema = {"episodes": EPISODE_COLUMNS, "evaluations": EVAL_COLUMNS, "losses": losses, "divergence": DIVERGENCE_COLUMNS}
+    if pbt is not None or schedule is not None:
+        schema["hyperparameters"] = pbt_lib.HPARAM_COLUMNS
+    if pbt is not None:
+        schema["pbt"] = pbt_lib.pbt_columns(pbt)
+    return schema
 
 
 # --------------------------------------------------------------------------- results
@@ -85,6 +100,8 @@ class RunResult:
     params: dict
     timings: dict
     divergence: dict = dataclasses.field(default_factory=dict)  # see DIVERGENCE_COLUMNS; empty: none diverged
+    hyperparameters: dict = dataclasses.field(default_factory=dict)  # pbt.HPARAM_COLUMNS; empty: they never changed
+    pbt: dict = dataclasses.field(default_factory=dict)  # pbt.pbt_columns; empty: no pbt block
 
 
 class Records:
@@ -119,7 +136,7 @@ class Records:
         records, missing = cls(schema), []
         for t, columns in schema.items():
             rows = arrays.get(f"records/{t}/member")
-            if rows is None and t == "divergence":
+            if rows is None and t in ("divergence", "hyperparameters", "pbt"):  # none recorded yet (or by an older version)
                 continue
             block = {}
             for c, dtype in columns.items():
@@ -225,17 +242,23 @@ def _param_trees(state, networks: Sequence[str]) -> dict:
 
 
 # --------------------------------------------------------------------------- checkpoints
-def run_fingerprint(config: Config, population: Population, members_per_slice: int) -> dict:
+def run_fingerprint(config: Config, population: Population, members_per_slice: int, pbt=None, schedule=None) -> dict:
     """What a checkpoint must share with the run that resumes it (JSON-able, exact).
 
     Seeds and hyperparameters are listed, or for a population of more than
-    ``FINGERPRINT_LIST_LIMIT`` members given by a digest, which keeps the meta small."""
-    return {
+    ``FINGERPRINT_LIST_LIMIT`` members given by a digest, which keeps the meta small.
+    A ``pbt`` block or ``schedule`` is part of it (absent from checkpoints of runs without)."""
+    fingerprint = {
         "config": config.to_dict(),
         "seeds": _exact(np.asarray(population.seeds, np.int64)),
         "hparams": {name: _exact(np.asarray(getattr(population.hparams, name))) for name in SWEEPABLE_FIELDS},
         "slice_size": members_per_slice,
     }
+    if pbt is not None:
+        fingerprint["pbt"] = pbt.to_json()
+    if schedule is not None:
+        fingerprint["schedule"] = schedule.to_json()
+    return fingerprint
 
 
 FINGERPRINT_LIST_LIMIT = 10_000
@@ -262,6 +285,7 @@ class _Position:
     state: Any = None
     done_params: list = dataclasses.field(default_factory=list)  # final params of finished slices
     earlier_calls: list = dataclasses.field(default_factory=list)  # timings of the calls before a resume, to their last checkpoint
+    live: dict | None = None  # the slice in progress' real members' hyperparameters now (field -> [n] float32), if they change
 
 
 def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int, n_real: int,
@@ -275,6 +299,8 @@ def _save(directory, position: _Position, fingerprint: dict, num_slices: int, nu
         arrays.update(ckpt.flatten_tree("state", real))
     if position.done_params:
         arrays.update(ckpt.flatten_tree("params", _concat_params(position.done_params)))
+    if position.state is not None and position.live is not None:
+        arrays.update({f"live/{name}": np.asarray(v, np.float32) for name, v in position.live.items()})
     meta = {
         **fingerprint,
         "slice": position.slice,
@@ -320,6 +346,8 @@ def _load(directory, fingerprint: dict, state_template, params_template, slices,
         state = ckpt.unflatten_tree("state", arrays, state_template, leading=False)
         padded = slices[meta["slice"]][0].size
         position.state = jax.device_put(state._replace(members=pad_members(state.members, padded)))
+        if any(key.startswith("live/") for key in arrays):
+            position.live = {name: np.asarray(arrays[f"live/{name}"], np.float32) for name in SWEEPABLE_FIELDS}
     if meta["slice"]:
         position.done_params = [ckpt.unflatten_tree("params", arrays, params_template, leading=False)]
     return position
@@ -371,6 +399,8 @@ def run_population(
     devices=None,
     stop_fn: Callable[[], bool] | None = None,
     started_fn: Callable[[], None] | None = None,
+    pbt: pbt_lib.PBT | None = None,
+    schedule: pbt_lib.Schedule | None = None,
 ) -> RunResult:
     """Train every member of ``population`` for ``config.total_steps`` and return the records.
 
@@ -405,6 +435,9 @@ def run_population(
       started_fn: called once the checkpoint (if any) is restored and checked, before
         the first chunk: what a caller writes there is not written for a run that its
         checkpoint refuses.
+      pbt: population-based training (:class:`ddpg_jax.pbt.PBT`), within each slice.
+      schedule: hyperparameters that every member takes at given steps
+        (:class:`ddpg_jax.pbt.Schedule`, e.g. a PBT run's ``pbt_schedule.json``).
 
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
     resume point, and the exception propagates.
@@ -416,19 +449,23 @@ def run_population(
     if len(devices) > 1:  # members are independent: split each slice over the devices
         trainer = shard_trainer(trainer, make_mesh(devices))
     slices = member_slices(population.size, config.members_per_slice, multiple=len(devices))
-    fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_slice))
-    position = _restore(checkpoint_dir, fingerprint, trainer, population, slices)
+    for what, check in (("pbt", pbt_lib.validate), ("schedule", pbt_lib.validate_schedule)):
+        if (value := {"pbt": pbt, "schedule": schedule}[what]) is not None:
+            check(value, config, population.swept)
+    fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_slice), pbt, schedule)
+    schema = tables(trainer.algorithm.metrics, pbt, schedule)
+    position = _restore(checkpoint_dir, fingerprint, trainer, population, slices, schema)
     if started_fn is not None:
         started_fn()
-    loop = _ChunkLoop(config, population, trainer, slices, position, checkpoint_dir, checkpoint_every, fingerprint)
+    control = _HyperparameterControl(config, trainer, pbt, schedule) if pbt is not None or schedule is not None else None
+    loop = _ChunkLoop(config, population, trainer, slices, position, checkpoint_dir, checkpoint_every, fingerprint, control)
     while not loop.finished:
         loop.train_slice(progress_fn, stop_fn)
     return loop.result()
 
 
-def _restore(checkpoint_dir, fingerprint: dict, trainer: Trainer, population: Population, slices) -> _Position:
+def _restore(checkpoint_dir, fingerprint: dict, trainer: Trainer, population: Population, slices, schema) -> _Position:
     """Where the run is: the checkpoint's position if ``checkpoint_dir`` holds one of this run, else its start."""
-    schema = tables(trainer.algorithm.metrics)
     if checkpoint_dir is None:
         return _Position(Records(schema))
     first = population.select(slices[0][0])
@@ -458,11 +495,81 @@ class _CallTimings:
         return {**self.seconds, "total": time.perf_counter() - self.started, "agent_steps_trained": self.agent_steps - self.agent_steps_start}
 
 
+class _HyperparameterControl:
+    """A run's hyperparameters that change between chunks (a schedule, PBT): a slice's values now, and their changes.
+
+    The decisions are :func:`ddpg_jax.pbt.change_at`'s; here they are applied on the device:
+    the copies of members' states (:func:`ddpg_jax.pbt.copy_members`) and the new values in
+    the agents' state (the learning rates in their optimiser states,
+    ``Algorithm.with_hparams``). Both are jitted and donate the state."""
+
+    def __init__(self, config: Config, trainer: Trainer, pbt, schedule):
+        self.config, self.pbt, self.schedule = config, pbt, schedule
+        algorithm = trainer.algorithm
+
+        def set_hparams(state, hparams):
+            agent = jax.vmap(algorithm.with_hparams)(state.members.agent, hparams)
+            return state._replace(members=state.members._replace(agent=agent))
+
+        def copy(state, parent, step):
+            return state._replace(members=pbt_lib.copy_members(state.members, parent, pbt.copy_buffer, step))
+
+        self._set = jax.jit(set_hparams, donate_argnums=0)
+        self._copy = jax.jit(copy, donate_argnums=0)
+
+    def start(self, sub: Population, n_real: int) -> dict:
+        """A fresh slice's real members' values: the population's, with the schedule's step-0 values in place."""
+        live = {f: np.asarray(getattr(sub.hparams, f), np.float32)[:n_real].copy() for f in SWEEPABLE_FIELDS}
+        for name, value in (self.schedule.at(0) if self.schedule is not None else {}).items():
+            live[name][:] = np.float32(value)
+        return live
+
+    @staticmethod
+    def device_hparams(sub: Population, live: Mapping[str, np.ndarray], n_real: int) -> HParams:
+        """The slice's ``HParams`` for the device: ``live`` for the real members, the padding's own values after them."""
+        return HParams(**{f: jax.numpy.asarray(np.concatenate([live[f], np.asarray(getattr(sub.hparams, f), np.float32)[n_real:]]))
+                          for f in SWEEPABLE_FIELDS})
+
+    def between_chunks(self, step: int, state, live, sub: Population, members: np.ndarray, n_real: int, slice_index: int,
+                       fitness: Callable[[], np.ndarray]):
+        """``(state, live, hparams, rows)`` after the change due at ``step``, or None if nothing changes."""
+        change = pbt_lib.change_at(step, live, members[:n_real], slice_index, self.pbt, self.schedule, fitness)
+        if change is None:
+            return None
+        replaced = change.parent != np.arange(n_real)
+        if replaced.any():
+            parent = np.arange(members.size)
+            parent[:n_real] = change.parent
+            state = self._copy(state, jax.numpy.asarray(parent, np.int32), jax.numpy.asarray(step, np.int32))
+        hparams = self.device_hparams(sub, change.hparams, n_real)
+        state = self._set(state, hparams)  # a copy's optimisers came with its parent's rates: every member gets its own
+        rows = {"hyperparameters": pbt_lib.hparam_rows(step, members[:n_real], change.hparams, change.changed | replaced)}
+        if change.pbt_rows:
+            rows["pbt"] = change.pbt_rows
+        return state, change.hparams, hparams, rows
+
+
+def slice_fitness(evaluations: Mapping[str, np.ndarray], members: np.ndarray, window: int, diverged) -> np.ndarray:
+    """PBT's fitness of ``members``: each one's mean evaluation return over its last ``window`` evaluations
+    (-inf if diverged or not yet evaluated)."""
+    returns = np.full((members.size, window), np.nan)
+    mask = np.isin(evaluations["member"], members)
+    member, step, value = (np.asarray(evaluations[c])[mask] for c in ("member", "step", "return"))
+    last = np.unique(step)[-window:]
+    position = {int(m): i for i, m in enumerate(members)}
+    for j, t in enumerate(last):
+        at = step == t
+        for m in np.unique(member[at]):
+            returns[position[int(m)], j] = np.mean(value[at & (member == m)])
+    return pbt_lib.fitness(returns, window, np.isin(members, list(diverged)))
+
+
 class _ChunkLoop:
     """The chunks of one call of :func:`run_population`, from ``position`` on: train, keep the rows, checkpoint, report."""
 
     def __init__(self, config: Config, population: Population, trainer: Trainer, slices, position: _Position,
-                 checkpoint_dir, checkpoint_every: int, fingerprint: dict):
+                 checkpoint_dir, checkpoint_every: int, fingerprint: dict, control: _HyperparameterControl | None = None):
+        self.control = control
         self.config, self.population, self.trainer, self.slices, self.position = config, population, trainer, slices, position
         self.checkpoint_dir = checkpoint_dir if is_writer() else None  # in a multi-host run, process 0 writes; the others only compute
         self.checkpoint_every, self.fingerprint = checkpoint_every, fingerprint
@@ -478,14 +585,17 @@ class _ChunkLoop:
         slice_index = self.position.slice
         members, n_real = self.slices[slice_index]
         sub = self.population.select(members)
-        state = self.position.state if self.position.state is not None else self.trainer.init(member_keys(sub.seeds), sub.hparams)
+        hparams = self._slice_hparams(sub, members, n_real)
+        state = self.position.state if self.position.state is not None else self.trainer.init(member_keys(sub.seeds), hparams)
         for chunk_index in range(self.position.chunks_done, self.config.num_chunks):
             started = time.perf_counter()
-            state, metrics = self.trainer.chunk(state, sub.hparams)  # donates the previous state
+            state, metrics = self.trainer.chunk(state, hparams)  # donates the previous state
             rows = self._only_first_divergence(chunk_records(metrics, members, n_real, chunk_index, self.config))  # waits for the device
             seconds = time.perf_counter() - started
             self.timings.chunk(seconds, n_real * self.config.eval_every)
             self._advance(state, rows, n_real, chunk_index + 1)
+            if self.control is not None and self.position.chunks_done:  # between two chunks of this slice
+                state, hparams = self._change_hparams(state, hparams, sub, members, n_real, slice_index)
             stop = stop_fn is not None and not self.finished and stop_fn()
             if stop or self._checkpoint_due(slice_index * self.config.num_chunks + chunk_index + 1):
                 self._checkpoint(n_real)
@@ -493,6 +603,30 @@ class _ChunkLoop:
                 self._report(progress_fn, rows, slice_index, n_real, chunk_index + 1, seconds)
             if stop:
                 raise KeyboardInterrupt("stop_fn asked to stop")
+
+    def _slice_hparams(self, sub: Population, members: np.ndarray, n_real: int) -> HParams:
+        """The slice's hyperparameters for its next chunk: the population's, or where they change, the values now."""
+        if self.control is None:
+            return sub.hparams
+        if self.position.live is None:  # a fresh slice: its values at step 0, recorded
+            self.position.live = self.control.start(sub, n_real)
+            self.position.records.add("hyperparameters", pbt_lib.hparam_rows(0, members[:n_real], self.position.live))
+        return self.control.device_hparams(sub, self.position.live, n_real)
+
+    def _change_hparams(self, state, hparams: HParams, sub: Population, members: np.ndarray, n_real: int, slice_index: int):
+        """After a chunk: the schedule's values and PBT's exploit and explore, if due (kept in the position before its checkpoint)."""
+        pbt = self.control.pbt
+        fitness = lambda: slice_fitness(self.position.records.table("evaluations"), members[:n_real], pbt.fitness_window,  # noqa: E731
+                                        self.diverged)
+        changed = self.control.between_chunks(self.position.chunks_done * self.config.eval_every, state, self.position.live,
+                                              sub, members, n_real, slice_index, fitness)
+        if changed is None:
+            return state, hparams
+        state, self.position.live, hparams, rows = changed
+        for table, columns in rows.items():
+            self.position.records.add(table, columns)
+        self.position.state = state
+        return state, hparams
 
     def _only_first_divergence(self, rows: dict) -> dict:
         """``rows`` with divergence rows only for members not reported before: a diverged member stays so, its first step is kept."""
@@ -511,6 +645,7 @@ class _ChunkLoop:
             params = final_params(state, self.trainer.algorithm.networks)
             self.position.done_params.append(jax.tree.map(lambda x: x[:n_real], params))
             self.position.slice, self.position.chunks_done, self.position.state = self.position.slice + 1, 0, None
+            self.position.live = None
         else:
             self.position.chunks_done, self.position.state = chunks_done, state
 
@@ -551,4 +686,6 @@ class _ChunkLoop:
             params=_concat_params(self.position.done_params),
             timings=timings,
             divergence=records.table("divergence"),
+            hyperparameters=records.table("hyperparameters") if "hyperparameters" in records.schema else {},
+            pbt=records.table("pbt") if "pbt" in records.schema else {},
         )
