@@ -55,15 +55,18 @@ from ddpg_jax import checkpoint
 from ddpg_jax.population import Population
 
 # The files this module writes, one name each. run_dir.RUN_ENTRIES gathers every writer's RUN_DIR_PATTERNS (what --force may delete).
-TABLE_FILES = {"episodes": "episodes", "evaluations": "eval", "losses": "losses", "divergence": "divergence", "summary": "summary"}
+TABLE_FILES = {"episodes": "episodes", "evaluations": "eval", "losses": "losses", "divergence": "divergence", "summary": "summary",
+               "hyperparameters": "hyperparameters", "pbt": "pbt"}  # the last two where hyperparameters change (ddpg_jax.pbt)
 TABLE_SUFFIXES = (".csv", ".parquet")  # every table as CSV, and as Parquet where pyarrow is importable
 SUMMARY_MARKDOWN = "summary.md"
 LEARNING_CURVES_FILE = "learning_curves.png"
 HEATMAP_FILE = "heatmap.png"
 TIMINGS_FILE = "timings.json"
+PBT_FIGURE = "pbt.png"  # each explored field over training, one line per member
+PBT_SCHEDULE = "pbt_schedule.json"  # the best member's hyperparameters over training: a plain run replays it
 RUN_DIR_PATTERNS = (
     rf"({'|'.join(map(re.escape, TABLE_FILES.values()))})({'|'.join(map(re.escape, TABLE_SUFFIXES))})",
-    *(re.escape(name) for name in (SUMMARY_MARKDOWN, LEARNING_CURVES_FILE, HEATMAP_FILE, TIMINGS_FILE)),
+    *(re.escape(name) for name in (SUMMARY_MARKDOWN, LEARNING_CURVES_FILE, HEATMAP_FILE, TIMINGS_FILE, PBT_FIGURE, PBT_SCHEDULE)),
 )
 
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx", "gymnax", "brax", "numpy", "ddpg-jax")
@@ -446,13 +449,98 @@ def write_results(run_dir: str | Path, result, population: Population, title: st
     return summary, markdown
 
 
+# --------------------------------------------------------------------------- population-based training
+def hparam_table(hyperparameters: Mapping[str, np.ndarray], population: Population) -> pd.DataFrame:
+    """``hyperparameters.csv``: each member's values from each step at which they changed (step 0 included)."""
+    df = pd.DataFrame({k: np.asarray(v) for k, v in hyperparameters.items()})
+    df.insert(1, "combination", population.combination[df["member"].to_numpy()].astype("int64"))
+    df.insert(2, "seed", population.seeds[df["member"].to_numpy()].astype("int64"))
+    return df.sort_values(["step", "member"], kind="stable", ignore_index=True)
+
+
+def pbt_table(pbt_rows: Mapping[str, np.ndarray], population: Population) -> pd.DataFrame:
+    """``pbt.csv``: one row per copy: step, member, parent, their fitness, each explored value before and after."""
+    df = pd.DataFrame({k: np.asarray(v) for k, v in pbt_rows.items()})
+    df.insert(2, "seed", population.seeds[df["member"].to_numpy()].astype("int64"))
+    return df
+
+
+def best_member(summary_by_member: pd.Series) -> int:
+    """The member with the highest final evaluation (``summary_by_member``: member -> final return, diverged ones NaN)."""
+    return int(summary_by_member.idxmax())
+
+
+def final_member_returns(eval_df: pd.DataFrame, divergence=None) -> pd.Series:
+    """Each member's mean return at its last evaluation; NaN for a diverged member."""
+    curves = member_eval_curves(eval_df, divergence)
+    return curves.iloc[:, -1] if curves.shape[1] else pd.Series(dtype=float)
+
+
+def write_pbt_results(run_dir: str | Path, result, population: Population, pbt, title: str) -> str:
+    """``pbt.csv``, ``hyperparameters.csv``, ``pbt.png`` and ``pbt_schedule.json``; returns the summary's line about them."""
+    from ddpg_jax import pbt as pbt_lib
+
+    run_dir = Path(run_dir)
+    hp = hparam_table(result.hyperparameters, population)
+    write_table(hp, run_dir / TABLE_FILES["hyperparameters"])
+    if pbt is None:
+        return ""
+    write_table(pbt_table(result.pbt, population), run_dir / TABLE_FILES["pbt"])
+    finals = final_member_returns(eval_table(result.evaluations, population), divergence_table(result.divergence, population))
+    if finals.dropna().empty:
+        return "PBT: every member diverged; no schedule written"
+    best = best_member(finals)
+    fields = tuple(pbt.explore)
+    schedule = pbt_lib.member_schedule(result.hyperparameters, result.pbt, best, fields)
+    checkpoint.write_json_atomic(run_dir / PBT_SCHEDULE, {**schedule, "final_return": float(finals[best]),
+                                                          "lineage": pbt_lib.lineage(result.pbt, best)})
+    plot_pbt(hp, finals, fields, run_dir / PBT_FIGURE, title, pbt.interval)
+    changes = "; ".join(f"{f} " + " -> ".join(f"{v:.3g}" for v in schedule["values"][f]) for f in fields)
+    copies = len(result.pbt["step"])
+    return (f"PBT: {copies} copies over {len(set(np.asarray(result.pbt['step']).tolist()))} exploit steps; the best member, "
+            f"{best} (final evaluation {finals[best]:.2f}), changed at steps {', '.join(f'{s:,}' for s in schedule['steps'])}: {changes}; "
+            f"replay it with schedule = \"{run_dir / PBT_SCHEDULE}\"")
+
+
+def plot_pbt(hp: pd.DataFrame, finals: pd.Series, fields: Sequence[str], path: str | Path, title: str, interval: int) -> Path:
+    """Each explored field over training, one step line per member, coloured by its final rank (best: brightest)."""
+    import matplotlib
+
+    fig, axes = _figure(len(fields), 5.0, 4.0)
+    rank = finals.rank(ascending=True, na_option="bottom")
+    cmap = matplotlib.colormaps["viridis"]
+    last_step = int(hp["step"].max()) + interval
+    for ax, field in zip(axes, fields):
+        for member, rows in hp.groupby("member"):
+            steps = np.append(rows["step"].to_numpy(), last_step)
+            values = np.append(rows[field].to_numpy(), rows[field].to_numpy()[-1])
+            ax.step(steps, values, where="post", lw=1, color=cmap((rank.get(member, 1) - 1) / max(len(rank) - 1, 1)))
+        ax.set_xlabel("environment steps per member")
+        ax.set_ylabel(field)
+        if field.endswith("_lr"):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    colourbar = fig.colorbar(matplotlib.cm.ScalarMappable(cmap=cmap), ax=axes[-1])
+    colourbar.set_label("final rank (1: best)")
+    colourbar.set_ticks([0, 1], labels=[str(len(rank)), "1"])
+    fig.suptitle(f"{title}: PBT's explored hyperparameters (one line per member, a copy jumps to its parent's line)")
+    fig.savefig(path, dpi=120)
+    return Path(path)
+
+
 def write_finished_run(run_dir: str | Path, spec, population: Population, result) -> str:
     """Every file a finished run leaves (:func:`write_results`, params, timings), then drop its checkpoint; returns the summary's Markdown.
 
     ``spec`` is the run's :class:`~ddpg_jax.run_dir.RunSpec`. The checkpoint goes last, once
     every result is written, so that an interrupted write can still be resumed."""
     config = spec.config
-    _, markdown = write_results(run_dir, result, population, f"{spec.name}: {config.env}", config.total_steps, spec.threshold)
+    title = f"{spec.name}: {config.env}"
+    _, markdown = write_results(run_dir, result, population, title, config.total_steps, spec.threshold)
+    if result.hyperparameters:  # they changed during training: a schedule, or PBT
+        line = write_pbt_results(run_dir, result, population, getattr(spec, "pbt", None), title)
+        if line:
+            markdown = f"{markdown.rstrip()}\n\n{line}\n"
+            (Path(run_dir) / SUMMARY_MARKDOWN).write_text(markdown)
     checkpoint.save_params(run_dir, result.params)
     checkpoint.write_json_atomic(Path(run_dir) / TIMINGS_FILE, result.timings)
     checkpoint.remove_checkpoint(run_dir)

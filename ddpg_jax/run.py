@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import difflib
+import json
 import math
 import os
 import re
@@ -38,6 +39,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from ddpg_jax import checkpoint, driver, loggers, memory, outputs, renamed, sharding
+from ddpg_jax import pbt as pbt_lib
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.progress import ProgressBar, timing_lines
@@ -48,7 +50,7 @@ from ddpg_jax.stopping import StopAtChunkBoundary
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
 EXIT_INTERRUPTED = 130
-CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold")
+CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold", "pbt", "schedule")
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -94,12 +96,31 @@ def load_config_file(path: str | Path) -> RunSpec:
         base_seed=_typed(path, namespace, "base_seed", int, 0),
         name=_typed(path, namespace, "name", str, _name_from_stem(path.stem)),
         solve_threshold=_typed(path, namespace, "solve_threshold", (int, float), None),
+        pbt=_typed(path, namespace, "pbt", pbt_lib.PBT, None),
+        schedule=_schedule(path, namespace.get("schedule")),
     )
     if spec.solve_threshold is not None and not math.isfinite(spec.solve_threshold):
         raise UsageError(f"{path}: `solve_threshold` must be a finite number, got {spec.solve_threshold!r}")
     if not _NAME_PATTERN.match(spec.name):
         raise UsageError(f"{path}: name {spec.name!r} must be letters, digits, '.', '_' or '-' (it names the run directory)")
     return spec
+
+
+def _schedule(path: Path, value) -> pbt_lib.Schedule | None:
+    """A config file's ``schedule``: a path to a JSON file (e.g. a PBT run's pbt_schedule.json), a dict, or a Schedule."""
+    if value is None or isinstance(value, pbt_lib.Schedule):
+        return value
+    if isinstance(value, (str, os.PathLike)):
+        try:
+            value = json.loads(Path(value).read_text())
+        except OSError as e:
+            raise UsageError(f"{path}: cannot read schedule {str(value)!r}: {e.strerror or e}") from None
+        except ValueError as e:
+            raise UsageError(f"{path}: schedule {str(value)!r} is not JSON ({e})") from None
+    try:
+        return pbt_lib.Schedule.from_json(value)
+    except ConfigError as e:
+        raise UsageError(f"{path}: {e}") from None
 
 
 def _name_from_stem(stem: str) -> str:
@@ -253,6 +274,20 @@ a config file is Python that defines:
   base_seed = 0                        optional: first seed
   name = "mountaincar-theta"           optional: names the run directory (default: file stem)
   solve_threshold = 90.0               optional: overrides the environment's known threshold
+  pbt = ddpg_jax.PBT(...)              optional: population-based training (below)
+  schedule = "RUN/pbt_schedule.json"   optional: hyperparameters every member takes at given steps (a JSON file,
+                                       or {"steps": [0, 20000], "values": {"ou_theta": [0.25, 0.2]}})
+
+population-based training: every `interval` env steps the bottom `fraction` of each slice's members (by their
+mean in-JAX evaluation return over the last `fitness_window` evaluations; diverged members first) take a copy
+of a member of the top `fraction` (networks, targets, optimisers, noise, env state and, with copy_buffer=True,
+its replay buffer), then explore each field of `explore`: Perturb(low, high, factors=(0.8, 1.2)) multiplies
+the parent's value by one of the factors, Resample(low, high, probability=0.25, log=False) draws it afresh
+with that probability; both clip to [low, high]. For example
+  pbt = ddpg_jax.PBT(interval=10_000, fraction=0.25, fitness_window=2, copy_buffer=True, seed=0,
+                     explore={"ou_theta": ddpg_jax.Perturb(0.05, 1.0), "actor_lr": ddpg_jax.Resample(1e-5, 1e-3, log=True)})
+The run then writes pbt.csv (every copy), hyperparameters.csv (each member's values over training), pbt.png,
+and pbt_schedule.json (the best member's values over training, for `schedule` in a plain run).
 
 the run directory holds config.json, episodes.csv, eval.csv, losses.csv, divergence.csv, summary.csv/.md,
 learning_curves.png, heatmap.png (two-field sweeps), params/ (orbax, see
@@ -416,6 +451,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
             result = driver.run_population(
                 plan.spec.config, plan.population, progress_fn=live or progress, checkpoint_dir=plan.run_dir,
                 checkpoint_every=args.checkpoint_every, trainer=plan.trainer, stop_fn=stop, started_fn=started,
+                pbt=plan.spec.pbt, schedule=plan.spec.schedule,
             )
             if progress:
                 progress.close()

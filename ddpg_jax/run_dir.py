@@ -37,8 +37,8 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ddpg_jax import checkpoint, evaluate, loggers, outputs, render, renamed, sharding
-from ddpg_jax.config import Config
+from ddpg_jax import checkpoint, evaluate, loggers, outputs, pbt, render, renamed, sharding
+from ddpg_jax.config import Config, ConfigError
 from ddpg_jax.population import Population, make_population
 
 try:
@@ -75,9 +75,20 @@ class RunSpec:
     base_seed: int = 0
     name: str = "run"
     solve_threshold: float | None = None  # None: the environment's default, if known
+    pbt: pbt.PBT | None = None  # population-based training within each slice (ddpg_jax.pbt)
+    schedule: pbt.Schedule | None = None  # hyperparameters every member takes at given steps (e.g. a PBT run's pbt_schedule.json)
 
     def population(self) -> Population:
-        return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
+        """The members; raises :class:`ConfigError` for a sweep, ``pbt`` block or ``schedule`` that cannot run."""
+        population = make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
+        swept = (*population.swept, *self.tied)
+        if self.pbt is not None:
+            pbt.validate(self.pbt, self.config, swept)
+        if self.schedule is not None:
+            pbt.validate_schedule(self.schedule, self.config, swept)
+        if self.pbt is not None and self.schedule is not None and set(self.pbt.explore) & set(self.schedule.values):
+            raise ConfigError(f"{sorted(set(self.pbt.explore) & set(self.schedule.values))[0]!r} is both explored by pbt and set by the schedule")
+        return population
 
     @property
     def threshold(self) -> float | None:
@@ -93,6 +104,8 @@ class RunSpec:
             "seeds": self.seeds,
             "base_seed": self.base_seed,
             "solve_threshold": self.threshold,
+            "pbt": None if self.pbt is None else self.pbt.to_json(),
+            "schedule": None if self.schedule is None else self.schedule.to_json(),
         }
 
     @classmethod
@@ -106,6 +119,8 @@ class RunSpec:
             base_seed=d["base_seed"],
             name=d["name"],
             solve_threshold=d["solve_threshold"],
+            pbt=None if d.get("pbt") is None else pbt.PBT.from_json(d["pbt"]),  # absent from runs written before PBT
+            schedule=None if d.get("schedule") is None else pbt.Schedule.from_json(d["schedule"]),
         )
 
 
