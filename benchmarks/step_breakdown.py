@@ -53,7 +53,7 @@ def breakdown(config: Config, population: int, steps: int) -> list[dict]:
 
     def act_and_noise(carry, key):
         noise_state = carry
-        action = jax.vmap(jax.vmap(trainer.act, in_axes=(None, 0)))(getattr(members.agent, trainer.algorithm.policy), members.obs)
+        action = jax.vmap(jax.vmap(trainer.act, in_axes=(None, 0)))(getattr(members.agent, trainer.algorithm.actor), members.obs)
         keys = jax.random.split(key, n).reshape(population, config.num_envs)
         sample = jax.vmap(jax.vmap(noise.sample, in_axes=(0, 0, None, 0, None, None)), in_axes=(0, 0, 0, 0, None, None))
         noisy, noise_state = sample(noise_state, keys, hp, action, low, high)

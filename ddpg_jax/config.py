@@ -9,6 +9,11 @@ The split is the contract between a config and the compiled program:
   (:class:`HParams`). A population may give every member its own value, and
   ``jax.vmap`` trains them all in one compile.
 
+Noise scales are in one of two units, named in each field's doc: **action units**
+(absolute: added to the action as is, whatever its bounds; the exploration noise) or
+**half action ranges** (``(high - low) / 2`` per action dimension; TD3's target policy
+smoothing, Fujimoto et al.'s scaling by ``max_action``).
+
 Defaults are the report's Table I (``../shared/seed/ddpg_report.txt``): actor lr 1e-4,
 critic lr 1e-3, two hidden layers of 256, Adam, gamma 0.99, tau 1e-2, batch 128,
 replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000. TD3's
@@ -26,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
+from ddpg_jax.algorithms import ALGORITHMS
 
 NOISE_KINDS = ("ou", "gaussian", "epsilon", "coloured", "none")
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -82,9 +88,7 @@ def _env_name(v):
 
 
 def _algorithm_name(v):
-    from ddpg_jax.algorithms import ALGORITHMS  # deferred: the algorithms import this module
-
-    return _one_of(tuple(ALGORITHMS))(v)
+    return _one_of(tuple(ALGORITHMS))(v)  # read when checked: an algorithm registered later counts
 
 
 def _hidden(v):
@@ -137,12 +141,12 @@ class Config:
     noise_clip: float = _sweepable(0.5, "td3: the target action's noise is clipped to +-this, in half action ranges", _non_negative)
 
     # ---- exploration (sweepable) ----
-    ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to (the report's Table I: 0.1)")
+    ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to, in action units (the report's Table I: 0.1)")
     ou_theta: float = _sweepable(0.25, "OU mean-reversion rate per step, in (0, 2)", lambda v: None if 0 < v < 2 else "must be in (0, 2)")
-    ou_max_sigma: float = _sweepable(0.3, "OU noise scale at the start of the decay", _non_negative)
-    ou_min_sigma: float = _sweepable(0.3, "OU noise scale after decay_period steps", _non_negative)
+    ou_max_sigma: float = _sweepable(0.3, "OU noise scale (std of each step's Gaussian increment) at the start of the decay, in action units", _non_negative)
+    ou_min_sigma: float = _sweepable(0.3, "OU noise scale after decay_period steps, in action units", _non_negative)
     ou_decay_period: float = _sweepable(100_000.0, "env steps (summed over envs, like total_steps) over which OU sigma decays linearly from max to min", _positive)
-    gaussian_sigma: float = _sweepable(0.1, "std of Gaussian noise, and of coloured noise", _non_negative)
+    gaussian_sigma: float = _sweepable(0.1, "std of Gaussian noise, and of coloured noise, in action units", _non_negative)
     epsilon: float = _sweepable(0.1, "probability of a uniformly random action (noise='epsilon')", _unit_closed)
     colour_beta: float = _sweepable(1.0, "coloured-noise exponent: PSD ~ 1/f^beta (0 white, 1 pink, 2 red)", lambda v: None if 0 <= v <= 4 else "must be in [0, 4]")
 

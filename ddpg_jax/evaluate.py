@@ -88,7 +88,7 @@ def load_actor(run_dir: str | Path, policy: str, algorithm):
 
     if policy not in POLICIES:
         raise ValueError(f"--policy must be one of {', '.join(POLICIES)}, got {policy!r}")
-    name = algorithm.policy if policy == "final" else BEST_POLICY
+    name = algorithm.actor if policy == "final" else BEST_POLICY
     params = load_params(run_dir)
     if name not in params:
         raise ValueError(f"{run_dir} has no {name!r} in its params (trained by an older version); use --policy final")

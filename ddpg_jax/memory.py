@@ -1,19 +1,23 @@
 """Device memory, planned before anything is allocated: how many members to train at once.
 
 A member's need is estimated from shapes alone (``jax.eval_shape``: nothing is compiled
-or allocated), as ``benchmarks/memory.py`` counts it, plus the chunk's temporaries:
+or allocated), as ``benchmarks/memory.py`` counts it, plus the chunk's temporaries. The
+algorithm's parts are the ones its contract names (:class:`~ddpg_jax.algorithms.base.Algorithm`'s
+``trained`` networks and their ``optimizer_states``), and the observation and action
+dimensions are the trainer's ``spaces``:
 
 * its **state**, carried from chunk to chunk (replay buffer, the algorithm's networks and
   optimiser states, e.g. DDPG's four networks and two Adam states or TD3's twin critics,
   noise and environment states, best actor), donated to each chunk;
 * the chunk's **temporaries**: its outputs stacked over the chunk's iterations (episode
-  log, the algorithm's metrics), one update's gradients and Adam updates of the networks
-  it trains (the algorithm's ``networks`` but its ``target_*`` copies), a minibatch's
-  activations forward and backward through the networks an update applies (three passes
-  of the widest trained network: DDPG's critic, or TD3's two critics side by side), and
-  the environment step's intermediates.
+  log, the algorithm's metrics), one update's gradients of the ``trained`` networks and
+  their optimisers' new states (measured: Adam's are two moments per parameter), from
+  which each parameter's step is computed in place, a minibatch's activations forward and
+  backward through the networks an update applies (three passes of the widest trained
+  network, counted from its flax ``Dense`` kernels: DDPG's critic, or TD3's two critics
+  side by side), and the environment step's intermediates.
 
-On the CPU this is 1.0 to 1.5 times what XLA's memory analysis of the compiled chunk
+On the CPU this is 1.0 to 1.6 times what XLA's memory analysis of the compiled chunk
 reports per member (``tests/test_memory.py`` checks that it never falls below it).
 
 The budget is the device's free memory (``memory_stats``) with 10% headroom, or on the
@@ -90,14 +94,14 @@ def member_estimate(trainer) -> MemberEstimate:
     keys = jax.eval_shape(member_keys, jax.ShapeDtypeStruct((1,), jnp.uint32))
     hparams = HParams(*[jax.ShapeDtypeStruct((1,), jnp.float32)] * len(HParams._fields))
     state = jax.eval_shape(trainer.init, keys, hparams).members
-    algorithm = trainer.algorithm
-    trained = [getattr(state.agent, name) for name in algorithm.networks if not name.startswith("target_")]
+    algorithm, spaces = trainer.algorithm, trainer.spaces
+    trained = [getattr(state.agent, name) for name in algorithm.trained]
+    optimizer_states = [getattr(state.agent, algorithm.optimizer_states[name]) for name in algorithm.trained]
     iterations, envs, eval_episodes = config.chunk_iterations, config.num_envs, config.eval_episodes
     metrics = iterations * 4 * len(algorithm.metrics._fields)  # each iteration's metrics (float32 each)
     outputs = iterations * envs * 10 + metrics + eval_episodes * 9 + 4  # episode log, metrics, evaluation
-    update = 3 * nbytes(trained)  # gradients, Adam's updates, the new parameters
-    obs_dim, action_dim = state.obs.shape[-1], state.buffer.data.action.shape[-1]
-    units = max(_units_per_sample(tree, obs_dim + action_dim) for tree in trained)
+    update = nbytes(trained) + nbytes(optimizer_states)  # gradients, and the optimiser's new state that steps the params in place
+    units = max(_units_per_sample(tree, spaces.obs_dim + spaces.action_dim) for tree in trained)
     activations = 6 * config.batch_size * units * 4
     per_env = (nbytes(state.env_state) + nbytes(state.obs)) / envs
     environment = 4 * per_env * (envs + eval_episodes)  # a step's intermediates, in training and evaluation

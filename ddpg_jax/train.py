@@ -7,14 +7,16 @@ with its own seed and its own :class:`~ddpg_jax.config.HParams`.
 
 One training iteration of one member, read top to bottom in ``member_step``:
 
-1. act: ``mu(s)`` plus exploration noise, clipped (uniform random during warm-up);
+1. act: the algorithm's exploration (by default ``mu(s)`` plus the noise, clipped; uniform random during warm-up);
 2. step the member's ``num_envs`` environments (auto-reset on done);
 3. store ``(s, a, r, s', terminated)`` with the true final ``s'`` at a truncation;
 4. reset the noise of environments whose episode ended;
 5. after ``learning_starts``, ``updates_per_step`` updates on uniform minibatches.
 
 The updates are ``config.algorithm``'s (:mod:`ddpg_jax.algorithms`): the trainer only
-calls its ``init``, ``update`` and ``act``, and keeps a copy of its ``policy`` network.
+calls its ``init``, ``explore_action``, ``update``, ``finite`` and ``act``, and keeps a
+copy of its ``actor`` network. Each update gets the population's shared update count
+(``step``, unbatched), so that an algorithm's schedule on it is a real branch too.
 
 ``chunk`` scans ``eval_every // num_envs`` iterations with the population vmapped
 *inside* the scan body (the iteration counter stays unbatched, so the warm-up branches
@@ -48,7 +50,7 @@ class MemberState(NamedTuple):
     episode_return: jax.Array  # [num_envs] return of the running episode so far
     episode_length: jax.Array  # [num_envs]
     key: jax.Array
-    # The policy network at its best in-JAX evaluation so far (mean over eval_episodes),
+    # The actor network at its best in-JAX evaluation so far (mean over eval_episodes),
     # kept because DDPG can lose a solved policy later in training (the report's Fig. 9).
     best_actor: Any
     best_eval_return: jax.Array  # () -inf before the first evaluation
@@ -92,10 +94,11 @@ class Trainer(NamedTuple):
     init: Callable  # (keys [P], HParams [P]) -> TrainState
     chunk: Callable  # (TrainState, HParams [P]) -> (TrainState, ChunkMetrics); donates the state
     train: Callable  # (keys [P], HParams [P]) -> (TrainState, ChunkMetrics stacked [num_chunks, ...])
-    act: Callable  # (policy params, obs) -> deterministic action
+    act: Callable  # (actor params, obs) -> deterministic action
     env: Any
     env_params: Any
-    algorithm: algorithms.Algorithm  # its init, update and act, metrics type and saved networks
+    algorithm: algorithms.Algorithm  # its init, update and act, metrics type and which state fields are which networks
+    spaces: algorithms.Spaces  # the observation and action dims and the action bounds the algorithm was built for
     unjitted: "PopulationFunctions"  # init/chunk/train before jit, for wrappers such as shard_map
 
 
@@ -118,13 +121,15 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
     high = jnp.broadcast_to(jnp.asarray(space.high, jnp.float32), (action_dim,))
     episode_steps = int(env_params.max_steps_in_episode)
 
-    algorithm = algorithms.make(config, algorithms.Spaces(obs_dim, action_dim, tuple(map(float, low)), tuple(map(float, high))))
+    spaces = algorithms.Spaces(obs_dim, action_dim, tuple(map(float, low)), tuple(map(float, high)))
+    algorithm = algorithms.make(config, spaces)
     n_envs = config.num_envs
     noise = make_noise(config.noise, action_dim, episode_steps, n_envs)
     act = algorithm.act
+    learning_from = first_learning_iteration(config)
 
-    def policy(agent):
-        return getattr(agent, algorithm.policy)
+    def actor(agent):
+        return getattr(agent, algorithm.actor)
 
     def reset_envs(key):
         return jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), env_params)
@@ -146,30 +151,29 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
             episode_return=jnp.zeros((n_envs,), jnp.float32),
             episode_length=jnp.zeros((n_envs,), jnp.int32),
             key=key,
-            best_actor=policy(agent),
+            best_actor=actor(agent),
             best_eval_return=jnp.float32(-jnp.inf),
         )
 
-    def learn(agent, buffer: replay.BufferState, key: jax.Array, hp: HParams):
-        def one_update(agent, keys):
-            k_sample, k_update = keys
-            return algorithm.update(agent, replay.sample(buffer, k_sample, config.batch_size), k_update, hp)
-
-        def checked_update(agent, keys):
-            agent, metrics = one_update(agent, keys)
-            return agent, (metrics, algorithm.finite(agent, metrics))
-
+    def learn(agent, buffer: replay.BufferState, key: jax.Array, hp: HParams, iteration: jax.Array):
         n = config.updates_per_step
+
+        def checked_update(agent, xs):
+            k_sample, k_update, j = xs
+            step = (iteration - learning_from) * n + j  # the population's shared update count: unbatched, as iteration is
+            agent, metrics = algorithm.update(agent, replay.sample(buffer, k_sample, config.batch_size), k_update, hp, step)
+            return agent, (metrics, algorithm.finite(agent, metrics, step))
+
         keys = jax.random.split(key, 2 * n)  # the first n draw the minibatches, the next n go to the updates
-        agent, (metrics, finite) = jax.lax.scan(checked_update, agent, (keys[:n], keys[n:]))
+        agent, (metrics, finite) = jax.lax.scan(checked_update, agent, (keys[:n], keys[n:], jnp.arange(n, dtype=jnp.int32)))
         # NaN: an update that leaves a part alone (TD3's actor); finite: every update stayed so (see Algorithm.finite)
         return agent, jax.tree.map(jnp.nanmean, metrics), jnp.all(finite)
 
     def learns(iteration: jax.Array) -> jax.Array:
         """Whether iteration ``iteration`` (vectorised steps so far) updates the networks."""
-        return iteration * n_envs + n_envs >= max(config.learning_starts, 1)
+        return iteration >= learning_from
 
-    def skip_learning(agent, buffer, key, hp):
+    def skip_learning(agent, buffer, key, hp, iteration):
         nan = jnp.float32(jnp.nan)  # placeholders: no update, so nothing to diverge
         return agent, algorithm.metrics(*(nan for _ in algorithm.metrics._fields)), jnp.bool_(True)
 
@@ -177,11 +181,11 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         key, k_random, k_noise, k_env, k_reset, k_learn = jax.random.split(m.key, 6)
         steps_before = iteration * n_envs  # this member's environment steps so far
 
-        # 1. act
-        policy_action = jax.vmap(act, in_axes=(None, 0))(policy(m.agent), m.obs)
-        noisy_action, noise_state = jax.vmap(noise.sample, in_axes=(0, 0, None, 0, None, None))(
-            m.noise, jax.random.split(k_noise, n_envs), hp, policy_action, low, high
-        )
+        # 1. act: the algorithm's exploration in each environment
+        def explore(obs, noise_state, k):
+            return algorithm.explore_action(m.agent, obs, noise_state, k, hp, noise, low, high)
+
+        noisy_action, noise_state = jax.vmap(explore)(m.obs, m.noise, jax.random.split(k_noise, n_envs))
         random_action = jax.random.uniform(k_random, (n_envs, action_dim), minval=low, maxval=high)
         action = jnp.where(steps_before < config.random_steps, random_action, noisy_action)
 
@@ -204,7 +208,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         )
 
         # 5. learn (the predicate is unbatched: a real branch, not a select)
-        agent, metrics, finite = jax.lax.cond(learns(iteration), learn, skip_learning, m.agent, buffer, k_learn, hp)
+        agent, metrics, finite = jax.lax.cond(learns(iteration), learn, skip_learning, m.agent, buffer, k_learn, hp, iteration)
 
         m = m._replace(
             agent=agent,
@@ -226,7 +230,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
 
         def body(carry, k):
             obs, env_state, ret, length, alive, terminated = carry
-            action = jax.vmap(act, in_axes=(None, 0))(policy(m.agent), obs.astype(jnp.float32))
+            action = jax.vmap(act, in_axes=(None, 0))(actor(m.agent), obs.astype(jnp.float32))
             obs, env_state, reward, term, trunc, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k, config.eval_episodes), env_state, action, env_params
             )
@@ -243,7 +247,7 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         improved = mean_return > m.best_eval_return  # strict: the earliest of equal evaluations stays
         m = m._replace(
             key=key,
-            best_actor=jax.tree.map(lambda new, old: jnp.where(improved, new, old), policy(m.agent), m.best_actor),
+            best_actor=jax.tree.map(lambda new, old: jnp.where(improved, new, old), actor(m.agent), m.best_actor),
             best_eval_return=jnp.maximum(mean_return, m.best_eval_return),
         )
         return m, EvalResult(ret.astype(jnp.float32), length, terminated)
@@ -297,8 +301,19 @@ def make_train(config: Config, env=None, env_params=None) -> Trainer:
         env=env,
         env_params=env_params,
         algorithm=algorithm,
+        spaces=spaces,
         unjitted=PopulationFunctions(init, chunk, train),
     )
+
+
+def first_learning_iteration(config: Config) -> int:
+    """The first iteration that updates: the one whose ``num_envs`` steps bring a member to ``learning_starts``.
+
+    At least the first, which stores one transition per environment before its updates
+    sample the buffer. Every iteration from it on updates ``updates_per_step`` times, so
+    before iteration ``i`` every member has taken ``(i - first) * updates_per_step`` updates.
+    """
+    return -(-max(config.learning_starts, 1) // config.num_envs) - 1
 
 
 def member_keys(seeds) -> jax.Array:

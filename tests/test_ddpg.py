@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddpg_jax.algorithms import ddpg
+from ddpg_jax.algorithms import common, ddpg
 from ddpg_jax.buffer import Transition
 from ddpg_jax.config import Config
 
@@ -31,7 +31,7 @@ def _agent():
     critic = {"u": jnp.array([1.0]), "v": jnp.array([2.0])}
     target_actor = {"w": jnp.array([-1.0])}
     target_critic = {"u": jnp.array([0.5]), "v": jnp.array([1.0])}
-    opt = ddpg.make_optimizer()
+    opt = common.make_optimizer()
     a_opt, c_opt = opt.init(actor), opt.init(critic)
     a_opt.hyperparams["learning_rate"] = jnp.float32(0.01)
     c_opt.hyperparams["learning_rate"] = jnp.float32(0.1)
@@ -66,7 +66,7 @@ def test_losses_by_hand():
     agent = _agent()
     y = jnp.array([0.65, -4.0])
     # Q(s, a) = s + 2 a -> [2, 0]; loss = mean((2 - 0.65)^2, (0 + 4)^2) = (1.8225 + 16) / 2.
-    loss, q = ddpg.critic_loss(agent.critic, agent, BATCH, y, LinearCritic)
+    loss, q = ddpg.critic_loss(agent.critic, BATCH, y, LinearCritic)
     assert float(loss) == pytest.approx((1.35**2 + 16.0) / 2, rel=1e-6)
     np.testing.assert_allclose(q, [2.0, 0.0])
     # Actor: mu(s) = 0.5 s -> [0.5, 1]; Q(s, mu(s)) = s + 2 mu = [2, 4]; loss = -3.

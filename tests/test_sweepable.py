@@ -51,9 +51,8 @@ def _update(algorithm: str, hp: HParams, batch: Transition):
         _UPDATES[algorithm] = (jax.jit(alg.init), jax.jit(alg.update))
     init, update = _UPDATES[algorithm]
     agent = init(jax.random.key(0), hp)
-    if algorithm == "td3":  # the next update is the policy_delay-th: it moves the actor and the targets too
-        agent = agent._replace(updates=jnp.int32(BASE.policy_delay - 1))
-    new, metrics = update(agent, batch, jax.random.key(1), hp)
+    step = jnp.int32(BASE.policy_delay - 1)  # for TD3 the policy_delay-th update: it moves the actor and the targets too
+    new, metrics = update(agent, batch, jax.random.key(1), hp, step)
     return agent, new, metrics
 
 

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ddpg_jax import Config, make_population, make_train, member_keys
-from ddpg_jax.algorithms import ddpg, td3
+from ddpg_jax import Config, algorithms, make_population, make_train, member_keys
+from ddpg_jax.algorithms import common, td3
 from ddpg_jax.buffer import Transition
 
 
@@ -34,7 +34,7 @@ def _agent(updates: int = 0):
     critics = {"u": jnp.array([[1.0], [2.0]]), "v": jnp.array([[2.0], [1.0]])}  # Q1 = s + 2a, Q2 = 2s + a
     target_actor = {"w": jnp.array([-0.2])}
     target_critics = {"u": jnp.array([[0.5], [0.3]]), "v": jnp.array([[1.0], [1.0]])}  # Q1' = 0.5s' + a', Q2' = 0.3s' + a'
-    opt = ddpg.make_optimizer()
+    opt = common.make_optimizer()
     a_opt, c_opt = opt.init(actor), opt.init(critics)
     a_opt.hyperparams["learning_rate"] = jnp.float32(0.01)
     c_opt.hyperparams["learning_rate"] = jnp.float32(0.1)
@@ -52,7 +52,8 @@ HP = Config(gamma=0.9, tau=0.1, reward_scale=2.0, policy_noise=0.0).hparams()  #
 
 
 def _update(agent, policy_delay=2, hp=HP, key=0):
-    return td3.update(agent, BATCH, jax.random.key(key), hp, LinearActor, LinearCritic, LOW, HIGH, policy_delay)
+    """One update as the trainer's ``step`` counts it: the agent's updates so far."""
+    return td3.update(agent, BATCH, jax.random.key(key), hp, agent.updates, LinearActor, LinearCritic, LOW, HIGH, policy_delay)
 
 
 def test_target_takes_the_smaller_critic_of_the_smoothed_clipped_target_action():
@@ -122,6 +123,28 @@ def test_the_smoothing_noise_reaches_the_target():
     losses = [float(_update(_agent(), hp=noisy, key=k)[1].critic_loss) for k in (0, 1)]
     assert losses[0] != losses[1]
     assert float(_update(_agent(), key=0)[1].critic_loss) == float(_update(_agent(), key=1)[1].critic_loss)
+
+
+def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_population_vmap():
+    """With an unbatched ``step`` the vmapped update keeps its ``cond`` (the actor's step runs only on its turn);
+    a per-member counter as the phase makes it a select that computes both sides. Both give the same numbers."""
+    cfg = Config(algorithm="td3", hidden_sizes=(8, 8))
+    alg = td3.make(cfg, algorithms.Spaces(obs_dim=1, action_dim=1, low=(-1.0,), high=(1.0,)))
+    members = 3
+    hp = jax.tree.map(lambda x: jnp.full((members,), x), cfg.hparams())
+    agents = jax.vmap(alg.init)(jax.random.split(jax.random.key(0), members), hp)
+    batches = jax.tree.map(lambda x: jnp.stack([x] * members), BATCH)
+    keys = jax.random.split(jax.random.key(1), members)
+    shared = jax.vmap(alg.update, in_axes=(0, 0, 0, 0, None))
+    per_member = jax.vmap(alg.update)
+    assert "cond[" in str(jax.make_jaxpr(shared)(agents, batches, keys, hp, jnp.int32(0)))
+    assert "cond[" not in str(jax.make_jaxpr(per_member)(agents, batches, keys, hp, jnp.zeros(members, jnp.int32)))
+    a, b = agents, agents
+    for step in range(4):  # critics only, then the actor too, twice
+        a, metrics_a = jax.jit(shared)(a, batches, keys, hp, jnp.int32(step))
+        b, metrics_b = jax.jit(per_member)(b, batches, keys, hp, jnp.full(members, step, jnp.int32))
+        jax.tree.map(np.testing.assert_array_equal, (a, metrics_a), (b, metrics_b))
+    assert np.all(np.asarray(a.actor_opt.count) == 2) and np.all(np.asarray(a.updates) == 4)
 
 
 def test_td3_trains_a_chunk():

@@ -1,12 +1,15 @@
 """The compiled trainer: shapes, truncation handling, member independence, and learning."""
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import envs
-from ddpg_jax import Config, make_population, make_train, member_keys
+from ddpg_jax import Config, algorithms, make_population, make_train, member_keys
+from ddpg_jax.train import first_learning_iteration
 
 TINY = Config(
     total_steps=1_000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1_000,
@@ -187,6 +190,65 @@ def test_updates_per_step_and_learning_starts_count_the_updates():
     state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
     agent = state.members.agent
     assert int(agent.critic_opt.count[0]) == int(agent.actor_opt.count[0]) == 3 * 101
+
+
+@pytest.mark.parametrize("learning_starts, num_envs", [(s, e) for s in (0, 1, 2, 5, 63, 64, 100) for e in (1, 2, 3, 4)])
+def test_first_learning_iteration_is_the_first_that_learns(learning_starts, num_envs):
+    """The first iteration ``i`` whose steps bring a member to learning_starts: (i + 1) * num_envs >= max(learning_starts, 1)."""
+    cfg = TINY.replace(num_envs=num_envs, buffer_size=960, eval_every=960, total_steps=960, learning_starts=learning_starts)
+    first = first_learning_iteration(cfg)
+    assert (first + 1) * num_envs >= max(learning_starts, 1) and (first == 0 or first * num_envs < max(learning_starts, 1))
+
+
+class StepProbe(NamedTuple):
+    lag: jax.Array  # the shared step minus the member's own count of updates before this one: 0 if they agree
+    step: jax.Array
+
+
+def _td3_step_probe(config, spaces):
+    """TD3 whose metrics are the shared ``step`` it is given and how far it is from the member's own count (``updates``)."""
+    alg = algorithms.td3.make(config, spaces)
+
+    def update(agent, batch, key, hp, step):
+        new, _ = alg.update(agent, batch, key, hp, step)
+        return new, StepProbe(lag=(step - agent.updates).astype(jnp.float32), step=step.astype(jnp.float32))
+
+    return alg._replace(update=update, metrics=StepProbe, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
+
+
+@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [(1, 64, 1), (2, 63, 3), (3, 0, 2)])
+def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_envs, learning_starts, updates_per_step):
+    """``update``'s unbatched step: the updates every member has taken before this one, whatever learning_starts' offset."""
+    monkeypatch.setitem(algorithms.ALGORITHMS, "td3-step-probe", _td3_step_probe)
+    cfg = TINY.replace(algorithm="td3-step-probe", num_envs=num_envs, total_steps=120 * num_envs, eval_every=60 * num_envs,
+                       buffer_size=120 * num_envs, learning_starts=learning_starts, updates_per_step=updates_per_step, eval_episodes=0)
+    state, metrics = _run_chunks(make_train(cfg), make_population(cfg, {"tau": [0.01, 0.1]}, seeds=1))
+    first, n = first_learning_iteration(cfg), updates_per_step
+    for chunk, m in enumerate(metrics):
+        learning = [i for i in range(chunk * 60, (chunk + 1) * 60) if i >= first]
+        if not learning:  # no update in the chunk: NaN placeholders
+            assert np.all(np.isnan(m.losses.step)) and np.all(np.isnan(m.losses.lag))
+            continue
+        expected = np.mean([(i - first) * n + j for i in learning for j in range(n)])
+        np.testing.assert_array_equal(m.losses.lag, 0.0)
+        np.testing.assert_allclose(m.losses.step, expected, rtol=1e-6)
+        assert np.asarray(m.nonfinite).tolist() == [-1, -1]
+    assert np.asarray(state.members.agent.updates).tolist() == [(120 - first) * n] * 2
+
+
+def _explore_at_the_upper_bound(config, spaces):
+    """DDPG whose exploration is its own: always the upper action bound, the trainer's noise left alone."""
+    alg = algorithms.ddpg.make(config, spaces)
+    return alg._replace(explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state))
+
+
+def test_the_trainer_acts_with_the_algorithms_explore_hook(monkeypatch):
+    monkeypatch.setitem(algorithms.ALGORITHMS, "ddpg-upper-bound", _explore_at_the_upper_bound)
+    cfg = TINY.replace(algorithm="ddpg-upper-bound", total_steps=200, eval_every=200, random_steps=50, learning_starts=100)
+    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
+    actions = np.asarray(state.members.buffer.data.action[0, :200, 0])
+    assert np.all(actions[50:] == 1.0) and np.all(actions[:50] < 1.0)  # the hook's, after the uniform warm-up
+    assert float(state.members.noise.steps[0, 0]) == 0  # the noise process was never sampled
 
 
 def test_the_policy_takes_over_when_random_warmup_ends():

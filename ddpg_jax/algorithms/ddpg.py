@@ -10,11 +10,9 @@ Per minibatch (Lillicrap et al., 2016; the report's Fig. 3):
 Only termination stops the bootstrap: a truncated episode (time limit) still has a
 future, so its transition bootstraps from the true final observation.
 
-Learning rates are sweepable, so the optimisers are ``optax.inject_hyperparams(adam)``:
-the rate lives in the optimiser state, one per member of a population.
-
-The functions below take the networks explicitly; :func:`make` binds them into the
-trainer's :class:`~ddpg_jax.algorithms.base.Algorithm`.
+The networks, their optimisers (Adam at sweepable rates) and Polyak averaging are
+:mod:`ddpg_jax.algorithms.common`'s. The functions below take the networks explicitly;
+:func:`make` binds them into the trainer's :class:`~ddpg_jax.algorithms.base.Algorithm`.
 """
 
 from __future__ import annotations
@@ -25,10 +23,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ddpg_jax.algorithms.base import Algorithm, Spaces
+from ddpg_jax.algorithms.base import Algorithm, Hyperparameters, Spaces
+from ddpg_jax.algorithms.common import init_actor_critic, make_optimizer, polyak, report_networks
 from ddpg_jax.buffer import Transition
-from ddpg_jax.config import Config, HParams
-from ddpg_jax.networks import Actor, Critic
 
 
 class AgentState(NamedTuple):
@@ -48,32 +45,13 @@ class UpdateMetrics(NamedTuple):
     q_mean: jax.Array  # mean Q(s, a) on the minibatch: where overestimation shows
 
 
-def make_optimizer():
-    """Adam whose learning rate is a traced hyperparameter (set at init from HParams)."""
-    return optax.inject_hyperparams(optax.adam)(learning_rate=1e-3)
-
-
-def init_agent(key: jax.Array, actor_net, critic_net, obs_dim: int, action_dim: int, hp: HParams) -> AgentState:
-    k_actor, k_critic = jax.random.split(key)
-    obs = jnp.zeros((obs_dim,), jnp.float32)
-    act = jnp.zeros((action_dim,), jnp.float32)
-    actor = actor_net.init(k_actor, obs)
-    critic = critic_net.init(k_critic, obs, act)
-    opt = make_optimizer()
-    actor_opt = opt.init(actor)
-    critic_opt = opt.init(critic)
-    actor_opt.hyperparams["learning_rate"] = jnp.asarray(hp.actor_lr, jnp.float32)
-    critic_opt.hyperparams["learning_rate"] = jnp.asarray(hp.critic_lr, jnp.float32)
-    return AgentState(actor, critic, actor, critic, actor_opt, critic_opt)
-
-
-def td_target(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_net) -> jax.Array:
+def td_target(agent: AgentState, batch: Transition, hp: Hyperparameters, actor_net, critic_net) -> jax.Array:
     next_action = actor_net.apply(agent.target_actor, batch.next_obs)
     next_q = critic_net.apply(agent.target_critic, batch.next_obs, next_action)
     return hp.reward_scale * batch.reward + hp.gamma * (1.0 - batch.terminated) * next_q
 
 
-def critic_loss(critic_params, agent: AgentState, batch: Transition, target: jax.Array, critic_net):
+def critic_loss(critic_params, batch: Transition, target: jax.Array, critic_net):
     q = critic_net.apply(critic_params, batch.obs, batch.action)
     return jnp.mean((q - target) ** 2), q
 
@@ -82,16 +60,12 @@ def actor_loss(actor_params, critic_params, batch: Transition, actor_net, critic
     return -jnp.mean(critic_net.apply(critic_params, batch.obs, actor_net.apply(actor_params, batch.obs)))
 
 
-def polyak(online, target, tau):
-    return jax.tree.map(lambda o, t: tau * o + (1.0 - tau) * t, online, target)
-
-
-def update(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_net) -> tuple[AgentState, UpdateMetrics]:
+def update(agent: AgentState, batch: Transition, hp: Hyperparameters, actor_net, critic_net) -> tuple[AgentState, UpdateMetrics]:
     """One DDPG step on one minibatch."""
     opt = make_optimizer()
     target = jax.lax.stop_gradient(td_target(agent, batch, hp, actor_net, critic_net))
 
-    (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critic, agent, batch, target, critic_net)
+    (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critic, batch, target, critic_net)
     c_updates, critic_opt = opt.update(c_grads, agent.critic_opt, agent.critic)
     critic = optax.apply_updates(agent.critic, c_updates)
 
@@ -110,16 +84,16 @@ def update(agent: AgentState, batch: Transition, hp: HParams, actor_net, critic_
     return agent, UpdateMetrics(critic_loss=c_loss, actor_loss=a_loss, q_mean=jnp.mean(q))
 
 
-def make(config: Config, spaces: Spaces) -> Algorithm:
-    """DDPG with the report's actor and critic (``config.hidden_sizes``, ``activation``, ``layer_norm``)."""
-    actor_net = Actor(config.hidden_sizes, config.activation, spaces.action_dim, spaces.low, spaces.high, config.layer_norm)
-    critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
+def make(config, spaces: Spaces) -> Algorithm:
+    """DDPG with the report's actor and critic (:func:`~ddpg_jax.algorithms.common.report_networks`)."""
+    actor_net, critic_net = report_networks(config, spaces)
 
-    def init(key: jax.Array, hp: HParams) -> AgentState:
-        return init_agent(key, actor_net, critic_net, spaces.obs_dim, spaces.action_dim, hp)
+    def init(key: jax.Array, hp: Hyperparameters) -> AgentState:
+        actor, critic, actor_opt, critic_opt = init_actor_critic(key, actor_net, critic_net.init, spaces, hp)
+        return AgentState(actor, critic, actor, critic, actor_opt, critic_opt)
 
-    def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams):
-        del key  # DDPG's update is deterministic given the minibatch
+    def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
+        del key, step  # DDPG's update is deterministic given the minibatch, and the same on every step
         return update(agent, batch, hp, actor_net, critic_net)
 
     return Algorithm(
@@ -127,5 +101,7 @@ def make(config: Config, spaces: Spaces) -> Algorithm:
         update=update_bound,
         act=actor_net.apply,
         metrics=UpdateMetrics,
-        networks=("actor", "critic", "target_actor", "target_critic"),
+        trained=("actor", "critic"),
+        optimizer_states={"actor": "actor_opt", "critic": "critic_opt"},
+        targets={"target_actor": "actor", "target_critic": "critic"},
     )

@@ -15,25 +15,27 @@ action range, which is the paper's scaling by ``max_action`` for symmetric bound
 2 (``critics``), applied with ``jax.vmap``, and one Adam over both: the same updates as
 two optimisers, since Adam works per parameter.
 
-The update count that paces the actor is the agent's own (``updates``). Inside the
-trainer's population vmap the actor branch is a select, so its arithmetic runs on
-every update and its result is kept on every ``policy_delay``-th; the update's numbers
-are TD3's either way.
+The actor's phase comes from the trainer's ``step``, the population's shared update count
+(unbatched): update ``step`` trains the actor when ``step + 1`` is a multiple of
+``policy_delay``. Under the population vmap the actor branch is then a real
+``lax.cond`` that runs on every ``policy_delay``-th update only, not a select that
+computes it on every update. Each member's own count, ``AgentState.updates``, equals
+``step + 1`` after each update under the trainer; it is each member's record (checkpoints
+carry it), not the actor's clock: batched under the vmap, a phase read from it makes the
+branch a select (``benchmarks/RESULTS.md`` times the two).
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
-from ddpg_jax.algorithms.base import Algorithm, Spaces
-from ddpg_jax.algorithms.ddpg import make_optimizer, polyak
+from ddpg_jax.algorithms.base import Algorithm, Hyperparameters, Spaces
+from ddpg_jax.algorithms.common import init_actor_critic, make_optimizer, polyak, report_networks
 from ddpg_jax.buffer import Transition
-from ddpg_jax.config import Config, HParams
-from ddpg_jax.networks import Actor, Critic
 
 
 class AgentState(NamedTuple):
@@ -43,7 +45,7 @@ class AgentState(NamedTuple):
     target_critics: Any
     actor_opt: Any
     critics_opt: Any
-    updates: jax.Array  # () int32 critic updates done: the actor's clock
+    updates: jax.Array  # () int32 critic updates done: the trainer's step + 1 after each (the actor's phase reads the step)
 
 
 class UpdateMetrics(NamedTuple):
@@ -63,27 +65,26 @@ def first_critic(critics):
     return jax.tree.map(lambda x: x[0], critics)
 
 
-def init_agent(key: jax.Array, actor_net, critic_net, obs_dim: int, action_dim: int, hp: HParams) -> AgentState:
-    k_actor, k_critics = jax.random.split(key)
-    obs = jnp.zeros((obs_dim,), jnp.float32)
-    act = jnp.zeros((action_dim,), jnp.float32)
-    actor = actor_net.init(k_actor, obs)
-    critics = jax.vmap(critic_net.init, in_axes=(0, None, None))(jax.random.split(k_critics, 2), obs, act)
-    opt = make_optimizer()
-    actor_opt = opt.init(actor)
-    critics_opt = opt.init(critics)
-    actor_opt.hyperparams["learning_rate"] = jnp.asarray(hp.actor_lr, jnp.float32)
-    critics_opt.hyperparams["learning_rate"] = jnp.asarray(hp.critic_lr, jnp.float32)
-    return AgentState(actor, critics, actor, critics, actor_opt, critics_opt, jnp.zeros((), jnp.int32))
+def init_twin_critics(critic_net) -> Callable:
+    """``init(key, obs, action)``: both critics' params from two keys of ``key``, stacked on a leading axis of 2."""
+    def init(key, obs, action):
+        return jax.vmap(critic_net.init, in_axes=(0, None, None))(jax.random.split(key, 2), obs, action)
+
+    return init
 
 
-def smoothing_noise(key: jax.Array, shape, hp: HParams, half_range: jax.Array) -> jax.Array:
+def trains_actor(step: jax.Array, policy_delay: int) -> jax.Array:
+    """Whether update ``step`` (updates before it, from the first) is a ``policy_delay``-th: the actor's and targets' turn."""
+    return (step + 1) % policy_delay == 0
+
+
+def smoothing_noise(key: jax.Array, shape, hp: Hyperparameters, half_range: jax.Array) -> jax.Array:
     """``clip(N(0, policy_noise^2), -noise_clip, noise_clip)``, in units of ``half_range`` per action dimension."""
     eps = hp.policy_noise * jax.random.normal(key, shape)
     return half_range * jnp.clip(eps, -hp.noise_clip, hp.noise_clip)
 
 
-def td_target(agent: AgentState, batch: Transition, noise: jax.Array, hp: HParams, actor_net, critic_net,
+def td_target(agent: AgentState, batch: Transition, noise: jax.Array, hp: Hyperparameters, actor_net, critic_net,
               low: jax.Array, high: jax.Array) -> jax.Array:
     """The clipped double-Q target from the smoothed target action ``mu'(s') + noise``."""
     next_action = jnp.clip(actor_net.apply(agent.target_actor, batch.next_obs) + noise, low, high)
@@ -101,9 +102,12 @@ def actor_loss(actor_params, critics, batch: Transition, actor_net, critic_net):
     return -jnp.mean(critic_net.apply(first_critic(critics), batch.obs, actor_net.apply(actor_params, batch.obs)))
 
 
-def update(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams, actor_net, critic_net,
+def update(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array, actor_net, critic_net,
            low: jax.Array, high: jax.Array, policy_delay: int) -> tuple[AgentState, UpdateMetrics]:
-    """One TD3 step on one minibatch: both critics, and every ``policy_delay``-th time the actor and targets."""
+    """One TD3 step on one minibatch: both critics, and on every ``policy_delay``-th ``step`` the actor and targets.
+
+    ``step`` is the updates taken before this one; unbatched under a vmap, the actor's branch is a real one.
+    """
     opt = make_optimizer()
     noise = smoothing_noise(key, batch.action.shape, hp, (high - low) / 2.0)
     target = jax.lax.stop_gradient(td_target(agent, batch, noise, hp, actor_net, critic_net, low, high))
@@ -122,38 +126,40 @@ def update(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams, ac
     def hold(_):
         return agent.actor, agent.actor_opt, agent.target_actor, agent.target_critics, jnp.float32(jnp.nan)
 
-    actor, actor_opt, target_actor, target_critics, a_loss = jax.lax.cond(updates % policy_delay == 0, actor_and_targets, hold, None)
+    actor, actor_opt, target_actor, target_critics, a_loss = jax.lax.cond(trains_actor(step, policy_delay), actor_and_targets, hold, None)
     agent = AgentState(actor, critics, target_actor, target_critics, actor_opt, critics_opt, updates)
     return agent, UpdateMetrics(critic_loss=c_loss / 2.0, actor_loss=a_loss, q_mean=jnp.mean(q))
 
 
-def finite(agent: AgentState, metrics: UpdateMetrics, policy_delay: int) -> jax.Array:
-    """Whether an update stayed finite: its actor loss counts only on the updates that trained the actor.
+def finite(agent: AgentState, metrics: UpdateMetrics, step: jax.Array, policy_delay: int) -> jax.Array:
+    """Whether update ``step`` stayed finite: its actor loss counts only if it trained the actor.
 
-    ``agent`` is the state after the update, so ``agent.updates`` counts it; between two
-    actor updates the actor loss is a NaN placeholder, not divergence.
+    Between two actor updates the actor loss is a NaN placeholder, not divergence.
     """
-    actor_step = agent.updates % policy_delay == 0
-    return jnp.isfinite(metrics.critic_loss) & jnp.isfinite(metrics.q_mean) & (jnp.isfinite(metrics.actor_loss) | ~actor_step)
+    del agent
+    return jnp.isfinite(metrics.critic_loss) & jnp.isfinite(metrics.q_mean) & (jnp.isfinite(metrics.actor_loss) | ~trains_actor(step, policy_delay))
 
 
-def make(config: Config, spaces: Spaces) -> Algorithm:
-    """TD3 with the report's network shapes for its actor and both critics."""
-    actor_net = Actor(config.hidden_sizes, config.activation, spaces.action_dim, spaces.low, spaces.high, config.layer_norm)
-    critic_net = Critic(config.hidden_sizes, config.activation, config.layer_norm)
+def make(config, spaces: Spaces) -> Algorithm:
+    """TD3 with the report's network shapes (:func:`~ddpg_jax.algorithms.common.report_networks`) for its actor and both critics."""
+    actor_net, critic_net = report_networks(config, spaces)
+    init_critics = init_twin_critics(critic_net)
     low, high = jnp.asarray(spaces.low, jnp.float32), jnp.asarray(spaces.high, jnp.float32)
 
-    def init(key: jax.Array, hp: HParams) -> AgentState:
-        return init_agent(key, actor_net, critic_net, spaces.obs_dim, spaces.action_dim, hp)
+    def init(key: jax.Array, hp: Hyperparameters) -> AgentState:
+        actor, critics, actor_opt, critics_opt = init_actor_critic(key, actor_net, init_critics, spaces, hp)
+        return AgentState(actor, critics, actor, critics, actor_opt, critics_opt, jnp.zeros((), jnp.int32))
 
-    def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: HParams):
-        return update(agent, batch, key, hp, actor_net, critic_net, low, high, config.policy_delay)
+    def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
+        return update(agent, batch, key, hp, step, actor_net, critic_net, low, high, config.policy_delay)
 
     return Algorithm(
         init=init,
         update=update_bound,
         act=actor_net.apply,
         metrics=UpdateMetrics,
-        networks=("actor", "critics", "target_actor", "target_critics"),
-        finite=lambda agent, metrics: finite(agent, metrics, config.policy_delay),
+        trained=("actor", "critics"),
+        optimizer_states={"actor": "actor_opt", "critics": "critics_opt"},
+        targets={"target_actor": "actor", "target_critics": "critics"},
+        finite=lambda agent, metrics, step: finite(agent, metrics, step, config.policy_delay),
     )
