@@ -4,7 +4,7 @@ Members are independent, so the population axis is embarrassingly parallel: each
 device trains its share of members with no cross-device traffic inside the scan.
 ``shard_trainer`` wraps a :class:`~ddpg_jax.train.Trainer`'s functions in ``shard_map``
 over a one-axis mesh called ``"members"``; the shared iteration counter is replicated.
-A population whose size does not divide the device count is padded (``pad_population``)
+A population whose size does not divide the device count is padded (``pad_members``)
 with copies of its last member, and the padding is dropped from results by the caller
 (``Population.size`` is the real size).
 
