@@ -100,7 +100,7 @@ def load_actor(run_dir: str | Path, actor: str, algorithm):
 
     if actor not in ACTORS:
         raise ValueError(f"--actor must be one of {', '.join(ACTORS)}, got {actor!r}")
-    name = algorithm.policy if actor == "final" else BEST_ACTOR
+    name = algorithm.actor if actor == "final" else BEST_ACTOR
     params = load_params(run_dir)
     if name not in params:
         raise ValueError(f"{run_dir} has no {name!r} in its params (trained by an older version); use --actor final")
