@@ -32,6 +32,7 @@ trainer's state; the driver calls them between chunks (never inside the compiled
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from typing import Mapping, NamedTuple, Union
 
@@ -77,8 +78,9 @@ class PBT:
     seed: int = 0  # of the exploit/explore decisions (the members' own seeds are the population's)
 
     def to_json(self) -> dict:
+        """The block as JSON types (what config.json and a checkpoint's fingerprint hold: lists, not tuples)."""
         explore = {name: {"kind": type(e).__name__, **dataclasses.asdict(e)} for name, e in self.explore.items()}
-        return {**dataclasses.asdict(self), "explore": explore}
+        return json.loads(json.dumps({**dataclasses.asdict(self), "explore": explore}))
 
     @classmethod
     def from_json(cls, d: Mapping) -> "PBT":
@@ -286,7 +288,7 @@ class Schedule:
         return cls(tuple(d["steps"]), {k: tuple(v) for k, v in d["values"].items()})
 
     def to_json(self) -> dict:
-        return {"steps": list(self.steps), "values": {k: list(v) for k, v in self.values.items()}}
+        return {"steps": [int(s) for s in self.steps], "values": {k: [float(x) for x in v] for k, v in self.values.items()}}
 
     def at(self, step: int) -> dict:
         """The values that take effect at ``step`` (empty if none)."""

@@ -9,7 +9,7 @@ import pytest
 
 from ddpg_jax import Config, make_population, make_train, member_keys
 from ddpg_jax.config import SWEEPABLE_FIELDS, ConfigError
-from ddpg_jax.pbt import PBT, Perturb, Resample, copy_members, exploit_and_explore, explore_value, fitness, validate
+from ddpg_jax.pbt import PBT, Perturb, Resample, Schedule, copy_members, exploit_and_explore, explore_value, fitness, validate
 
 CONFIG = Config(total_steps=400, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=200, learning_starts=32,
                 eval_episodes=1, max_episode_steps=50)
@@ -138,3 +138,115 @@ def test_the_schedule_follows_the_lineage():
     assert s["steps"] == [0, 100, 200]
     np.testing.assert_allclose(s["values"]["ou_theta"], [0.4, 0.5, 0.6])  # 0's values, then 3's copy of them, then 0's again
     assert member_schedule(hp, pbt_rows, 2, ("ou_theta",)) == {"member": 2, "steps": [0], "values": {"ou_theta": [0.2]}}
+
+
+# --------------------------------------------------------------------------- whole runs (ddpg_jax.driver)
+from ddpg_jax import driver  # noqa: E402
+
+RUN = CONFIG.replace(total_steps=500)
+RUN_PBT = PBT(interval=200, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Resample(1e-5, 1e-2, log=True)})
+
+
+@pytest.fixture(scope="module")
+def run_population_of():
+    return make_population(RUN, {"ou_theta": [0.1, 0.3]}, seeds=4)  # 8 members: 2 replaced per exploit step
+
+
+@pytest.fixture(scope="module")
+def run_trainer():
+    return make_train(RUN)
+
+
+@pytest.fixture(scope="module")
+def plain_run(run_population_of, run_trainer):
+    return driver.run_population(RUN, run_population_of, trainer=run_trainer)
+
+
+@pytest.fixture(scope="module")
+def pbt_run(run_population_of, run_trainer):
+    return driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=RUN_PBT)
+
+
+def same_tables(a, b, tables=("episodes", "evaluations", "losses", "divergence", "hyperparameters", "pbt")):
+    for table in tables:
+        ta, tb = getattr(a, table), getattr(b, table)
+        assert ta.keys() == tb.keys(), table
+        for column in ta:
+            np.testing.assert_array_equal(ta[column], tb[column], err_msg=f"{table}.{column}")
+
+
+@pytest.mark.slow
+def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer):
+    zero = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=PBT(interval=200, fraction=0.0, explore=EXPLORE))
+    same_tables(plain_run, zero, ("episodes", "evaluations", "losses", "divergence"))
+    jax.tree.map(np.testing.assert_array_equal, plain_run.params, zero.params)
+    assert zero.pbt["step"].size == 0 and set(zero.hyperparameters["step"].tolist()) == {0}
+
+
+@pytest.mark.slow
+def test_a_pbt_run_copies_the_best_and_keeps_its_values_in_bounds(pbt_run, plain_run, run_population_of):
+    rows, hp = pbt_run.pbt, pbt_run.hyperparameters
+    assert sorted(set(rows["step"].tolist())) == [200, 400] and rows["step"].size == 4  # 2 of 8 at each exploit step
+    for step in (200, 400):
+        at = rows["step"] == step
+        assert np.all(rows["fitness"][at] <= rows["parent_fitness"][at])  # the worst copy the best
+        assert not set(rows["member"][at].tolist()) & set(rows["parent"][at].tolist())
+    for name, rule in RUN_PBT.explore.items():
+        after = rows[f"{name}_after"]
+        assert np.all((after >= np.float32(rule.low)) & (after <= np.float32(rule.high)))
+        changed = hp[name][hp["step"] > 0]
+        np.testing.assert_array_equal(np.sort(changed), np.sort(after))  # the hyperparameters table holds every new value
+    # every member's line goes back to one of the initial members
+    from ddpg_jax.pbt import lineage
+    for member in range(run_population_of.size):
+        line = lineage(rows, member)
+        assert line[0][0] == 0 and 0 <= line[0][1] < run_population_of.size
+    # until the first exploit step the run is the plain one; after it, the copied members' are not
+    before = pbt_run.evaluations["step"] <= 200
+    np.testing.assert_array_equal(pbt_run.evaluations["return"][before], plain_run.evaluations["return"][before])
+    assert not np.array_equal(pbt_run.evaluations["return"][~before], plain_run.evaluations["return"][~before])
+
+
+@pytest.mark.slow
+def test_a_pbt_run_resumes_bit_for_bit_past_its_exploit_steps(tmp_path, pbt_run, run_population_of, run_trainer):
+    """Stopped after the chunk that follows an exploit step (its checkpoint holds the copies and the new values), then resumed."""
+    calls = []
+
+    def stop_after_three(step, metrics):
+        calls.append(step)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=RUN_PBT, checkpoint_dir=tmp_path,
+                              progress_fn=stop_after_three)
+    resumed = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=RUN_PBT, checkpoint_dir=tmp_path)
+    assert resumed.timings["agent_steps_trained"] == 2 * 100 * run_population_of.size  # only chunks 4 and 5 trained again
+    same_tables(pbt_run, resumed)
+    jax.tree.map(np.testing.assert_array_equal, pbt_run.params, resumed.params)
+
+
+@pytest.mark.slow
+def test_a_replayed_schedule_changes_the_hyperparameters_at_its_steps(plain_run, run_population_of, run_trainer):
+    schedule = Schedule(steps=(0, 300), values={"actor_lr": (1e-4, 1e-2), "ou_max_sigma": (0.3, 0.6)})
+    result = driver.run_population(RUN, run_population_of, trainer=run_trainer, schedule=schedule)
+    hp = result.hyperparameters
+    assert sorted(set(hp["step"].tolist())) == [0, 300]
+    np.testing.assert_array_equal(hp["actor_lr"][hp["step"] == 300], np.float32(1e-2))
+    np.testing.assert_array_equal(hp["ou_max_sigma"][hp["step"] == 300], np.float32(0.6))
+    ev, plain = result.evaluations, plain_run.evaluations
+    early = ev["step"] <= 300  # the schedule's step-0 values are the config's: the same run until step 300
+    np.testing.assert_array_equal(ev["return"][early], plain["return"][early])
+    assert not np.array_equal(ev["return"][~early], plain["return"][~early])
+
+
+def test_with_hparams_writes_the_learning_rates_into_the_optimiser_states():
+    from ddpg_jax.algorithms import make as make_algorithm
+    from ddpg_jax.algorithms.base import Spaces
+
+    for name in ("ddpg", "td3"):
+        algorithm = make_algorithm(CONFIG.replace(algorithm=name), Spaces(2, 1, (-1.0,), (1.0,)))
+        agent = algorithm.init(jax.random.key(0), CONFIG.hparams())
+        agent = algorithm.with_hparams(agent, CONFIG.replace(actor_lr=3e-3, critic_lr=7e-4).hparams())
+        rates = {net: float(getattr(agent, algorithm.optimizer_states[net]).hyperparams["learning_rate"]) for net in algorithm.trained}
+        assert rates == pytest.approx({algorithm.trained[0]: 3e-3, algorithm.trained[1]: 7e-4}), name

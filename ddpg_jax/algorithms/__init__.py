@@ -17,8 +17,10 @@ What a new algorithm provides (the contract, :class:`~ddpg_jax.algorithms.base.A
 * ``act(actor_params, obs)``: the deterministic action, used to evaluate and to render;
 * which state fields are what: ``trained`` (networks stepped by gradient),
   ``optimizer_states`` (each one's optimiser state), ``targets`` (target field -> the trained
-  field it follows) and ``actor`` (the trained field ``act`` takes); the trainer, the memory
-  plan, the divergence check and ``params/`` read these names and nothing else of the state;
+  field it follows), ``learning_rates`` (trained field -> the sweepable field of its rate,
+  which ``with_hparams`` rewrites in its optimiser state when a schedule or PBT changes it)
+  and ``actor`` (the trained field ``act`` takes); the trainer, the memory plan, the
+  divergence check, PBT and ``params/`` read these names and nothing else of the state;
 * optionally ``explore`` (its own exploration in training; by default ``act`` plus the
   trainer's noise process) and ``finite`` (when an update counts as diverged; by default
   when any metric is not finite).
@@ -42,7 +44,8 @@ How SAC (Haarnoja et al., 2018) would plug in, as a sketch:
   actor's own Gaussian with ``key`` and returns the trainer's ``noise_state`` unchanged
   (``config.noise`` has no effect); ``trained=("actor", "critics", "log_alpha")``,
   ``optimizer_states={"actor": "actor_opt", "critics": "critics_opt", "log_alpha": "alpha_opt"}``,
-  ``targets={"target_critics": "critics"}``; ``UpdateMetrics`` adds ``alpha`` and the
+  ``targets={"target_critics": "critics"}``,
+  ``learning_rates={"actor": "actor_lr", "critics": "critic_lr", "log_alpha": "alpha_lr"}``; ``UpdateMetrics`` adds ``alpha`` and the
   policy's entropy to the critic and actor losses;
 * ``ALGORITHMS`` gains ``"sac": sac.make``;
 * ``Config`` gains its entropy temperature as a sweepable field, one line

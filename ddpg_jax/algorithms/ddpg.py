@@ -104,4 +104,5 @@ def make(config, spaces: Spaces) -> Algorithm:
         trained=("actor", "critic"),
         optimizer_states={"actor": "actor_opt", "critic": "critic_opt"},
         targets={"target_actor": "actor", "target_critic": "critic"},
+        learning_rates={"actor": "actor_lr", "critic": "critic_lr"},
     )

@@ -161,5 +161,6 @@ def make(config, spaces: Spaces) -> Algorithm:
         trained=("actor", "critics"),
         optimizer_states={"actor": "actor_opt", "critics": "critics_opt"},
         targets={"target_actor": "actor", "target_critics": "critics"},
+        learning_rates={"actor": "actor_lr", "critics": "critic_lr"},
         finite=lambda agent, metrics, step: finite(agent, metrics, step, config.policy_delay),
     )
