@@ -499,7 +499,7 @@ def write_pbt_results(run_dir: str | Path, result, population: Population, pbt, 
     copies = len(result.pbt["step"])
     return (f"PBT: {copies} copies over {len(set(np.asarray(result.pbt['step']).tolist()))} exploit steps; the best member, "
             f"{best} (final evaluation {finals[best]:.2f}), changed at steps {', '.join(f'{s:,}' for s in schedule['steps'])}: {changes}; "
-            f"replay it with schedule = \"{run_dir / PBT_SCHEDULE}\"")
+            f"a plain run replays it with schedule = \"<this run's directory>/{PBT_SCHEDULE}\" in its config file")
 
 
 def plot_pbt(hp: pd.DataFrame, finals: pd.Series, fields: Sequence[str], path: str | Path, title: str, interval: int) -> Path:

@@ -38,6 +38,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import envs
 from ddpg_jax import checkpoint, driver, loggers, memory, outputs, renamed, sharding
 from ddpg_jax import pbt as pbt_lib
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
@@ -416,6 +417,9 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         trainer = trainer._replace(config=spec.config)
     record = run_record(spec, population, args.config_file, memory_plan.to_json(), _command(argv))
     notes = [memory_plan.describe()]
+    if (physics := envs.describe_physics(trainer.env)) is not None:  # which program steps the env (the Swimmer's auto picks one)
+        record["physics"] = physics
+        notes.append(f"{spec.config.env}: {physics}")
     if 0 < memory_plan.requested != memory_plan.members_per_slice:
         notes.append(f"note: members_per_slice={memory_plan.requested} does not fit the device; "
                      f"using members_per_slice={memory_plan.members_per_slice}")
@@ -517,6 +521,7 @@ def _enable_compile_cache(args: argparse.Namespace) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """The entry point; returns the exit status (0 done, 2 bad input, 3 done with diverged members, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    warnings.showwarning = _one_line_for_ours  # from the start: building the env may warn (the Swimmer's physics fallback)
     try:
         args = build_parser().parse_args(argv)
         if args.distributed:
@@ -532,7 +537,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         _enable_compile_cache(args)
-        warnings.showwarning = _one_line_for_ours
         return execute(plan, args, argv)
     finally:
         if held is not None:
@@ -540,8 +544,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _one_line_for_ours(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
-    """The driver's own warnings (e.g. a resume from an older checkpoint) as one ``warning:`` line."""
-    if issubclass(category, driver.ResumeWarning):
+    """Our own warnings (a resume from an older checkpoint, the Swimmer's physics fallback) as one ``warning:`` line."""
+    if issubclass(category, (driver.ResumeWarning, envs.EnvWarning)):
         print(f"warning: {message}", file=sys.stderr)
     else:
         _default(message, category, filename, lineno, file, line)

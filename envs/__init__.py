@@ -22,6 +22,7 @@ from __future__ import annotations
 from typing import Any, Callable, NamedTuple
 
 from envs import render
+from envs.base import EnvWarning
 from envs.mountain_car import MountainCarContinuous
 
 
@@ -136,4 +137,4 @@ def describe_physics(env) -> str | None:
     return describe() if callable(describe) else None
 
 
-__all__ = ["REGISTRY", "RENAMED", "EnvSpec", "MountainCarContinuous", "describe_physics", "make", "register"]
+__all__ = ["REGISTRY", "RENAMED", "EnvSpec", "EnvWarning", "MountainCarContinuous", "describe_physics", "make", "register"]

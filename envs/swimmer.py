@@ -30,9 +30,10 @@ everything else (reset, reward, observation, info, the gymnax and Brax faces) is
 * ``"kernel"``: the same closed form, the same state, as one Pallas (Triton) kernel per
   env step (:func:`envs.planar_chain.step_kernel`): for NVIDIA GPUs of compute capability
   8.0 or newer.
-* ``"auto"`` (the default): the kernel on a GPU where it compiles and matches the XLA
-  program, the XLA closed form everywhere else (:func:`resolve_physics`; a GPU that cannot
-  run the kernel gets one warning).
+* ``"auto"`` (the default): the XLA closed form; on a GPU, once :data:`KERNEL_BY_DEFAULT`
+  is switched on (after the kernel is timed there), the kernel where it compiles and
+  matches the XLA program (:func:`resolve_physics`; a GPU that cannot run it gets one
+  warning).
 * ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
   is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
   ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
@@ -80,6 +81,7 @@ from gymnax.environments import environment, spaces
 from mujoco import mjx
 
 from envs import planar_chain
+from envs.base import EnvWarning
 
 DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "swimmer.xml")
 """Path of the vendored, unmodified Gymnasium ``swimmer.xml``."""
@@ -91,7 +93,15 @@ PHYSICS_CHOICES = ("auto", "closed_form", "kernel", "mjx")
 """What ``Swimmer(physics=...)`` takes: an engine, the closed form's one-kernel program, or ``auto``."""
 
 
-class PhysicsFallbackWarning(UserWarning):
+KERNEL_BY_DEFAULT = False
+"""Whether ``physics="auto"`` runs the one-kernel Swimmer on a GPU. Off until a card has shown it
+fast: it has compiled and matched the XLA program only in tests (Pallas' interpreter, and its
+lowering for CUDA), never timed on a GPU (``benchmarks/RESULTS.md``), and until then the XLA
+closed form, measured, is the GPU default. Everything ``auto`` does with it on (the probe,
+the fallbacks with their warnings) is tested with it switched on."""
+
+
+class PhysicsFallbackWarning(EnvWarning):
     """``physics="auto"`` on a GPU where the one-kernel Swimmer cannot run: the XLA closed form steps instead."""
 
 
@@ -103,7 +113,8 @@ def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
 
     ``auto`` is the fastest correct program there: on a GPU the one-kernel closed form
     (:func:`envs.planar_chain.step_kernel`), once it has compiled and matched the XLA
-    program on a few states; anywhere else the XLA closed form (its loops, on a CPU).
+    program on a few states (while :data:`KERNEL_BY_DEFAULT` is on); anywhere else the XLA
+    closed form (its loops, on a CPU).
     Where a GPU cannot run the kernel (compute capability below 8.0, a jax without
     Pallas' Triton backend, a kernel that fails to compile) ``auto`` falls back to the XLA
     closed form with one :class:`PhysicsFallbackWarning`, once per process. ``kernel``
@@ -119,7 +130,7 @@ def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
         if reason:
             raise planar_chain.KernelUnavailable(f"physics='kernel' cannot run here: {reason}; use physics='auto' or 'closed_form'")
         return "kernel"
-    if device.platform != "gpu":
+    if device.platform != "gpu" or not KERNEL_BY_DEFAULT:
         return "closed_form"
     key = (str(device), chain, frame_skip)
     if key not in _AUTO_CHOICES:

@@ -250,3 +250,109 @@ def test_with_hparams_writes_the_learning_rates_into_the_optimiser_states():
         agent = algorithm.with_hparams(agent, CONFIG.replace(actor_lr=3e-3, critic_lr=7e-4).hparams())
         rates = {net: float(getattr(agent, algorithm.optimizer_states[net]).hyperparams["learning_rate"]) for net in algorithm.trained}
         assert rates == pytest.approx({algorithm.trained[0]: 3e-3, algorithm.trained[1]: 7e-4}), name
+
+
+# --------------------------------------------------------------------------- the command line
+import json  # noqa: E402
+import os  # noqa: E402
+import signal  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+PBT_FILE = """\
+from ddpg_jax import Config, PBT, Perturb, Resample
+
+config = Config(total_steps=600, eval_every=100, hidden_sizes=(8, 8), batch_size=16, buffer_size=200, learning_starts=32,
+                eval_episodes=1, max_episode_steps=50)
+sweep = {"ou_theta": [0.1, 0.3]}
+seeds = 4
+pbt = PBT(interval=200, fraction=0.25, fitness_window=2,
+          explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Resample(1e-5, 1e-2, probability=0.5, log=True)})
+"""
+OUTPUT_FILES = ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md", "pbt.csv", "hyperparameters.csv",
+                "pbt_schedule.json")
+
+
+def cli(*argv, cwd, **kwargs):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(os.getcwd()), os.environ.get("PYTHONPATH", "")])}
+    return subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", *map(str, argv)], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def pbt_cli_run(tmp_path_factory):
+    """The PBT config file run through the command line, uninterrupted."""
+    root = tmp_path_factory.mktemp("pbt_cli")
+    (root / "pbt_cfg.py").write_text(PBT_FILE)
+    proc = cli("pbt_cfg.py", "--out", "whole", "--quiet", cwd=root)
+    out, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err
+    return root, root / "whole", out
+
+
+@pytest.mark.slow
+def test_the_command_line_writes_what_pbt_did(pbt_cli_run):
+    root, run_dir, stdout = pbt_cli_run
+    for name in (*OUTPUT_FILES, "pbt.png"):
+        assert (run_dir / name).is_file(), name
+    import pandas as pd
+
+    rows = pd.read_csv(run_dir / "pbt.csv")
+    assert sorted(rows["step"].unique()) == [200, 400] and len(rows) == 4
+    assert {"member", "parent", "seed", "fitness", "ou_theta_before", "ou_theta_after", "actor_lr_after"} <= set(rows.columns)
+    schedule = json.loads((run_dir / "pbt_schedule.json").read_text())
+    assert schedule["steps"][0] == 0 and set(schedule["values"]) == {"ou_theta", "actor_lr"}
+    assert "PBT: 4 copies over 2 exploit steps; the best member" in stdout
+    record = json.loads((run_dir / "config.json").read_text())
+    assert record["pbt"]["interval"] == 200 and record["pbt"]["explore"]["actor_lr"]["kind"] == "Resample"
+
+
+@pytest.mark.slow
+def test_killed_between_exploit_steps_and_resumed_equals_the_uninterrupted_run(pbt_cli_run):
+    """SIGKILL once the checkpoint holds the first exploit step (and before the second), then --resume: the same files."""
+    root, whole, _ = pbt_cli_run
+    proc = cli("pbt_cfg.py", "--out", "killed", cwd=root)
+    for line in proc.stderr:  # one progress line per chunk off a terminal, each after its checkpoint
+        if line.startswith("[") and "300/600 env steps" in line:  # chunk 3 done: past the exploit at 200, before 400
+            proc.send_signal(signal.SIGKILL)
+            break
+    proc.communicate(timeout=300)
+    assert proc.returncode == -signal.SIGKILL
+    killed = root / "killed"
+    assert not (killed / "summary.csv").exists() and (killed / "checkpoint.npz").exists()
+    resume = cli("--resume", "killed", "--quiet", cwd=root)
+    _, err = resume.communicate(timeout=900)
+    assert resume.returncode == 0, err
+    for name in OUTPUT_FILES:
+        a, b = (d / name for d in (whole, killed))
+        if name == "pbt_schedule.json":
+            assert json.loads(a.read_text()) == json.loads(b.read_text())
+        else:
+            assert a.read_text() == b.read_text(), name
+
+
+@pytest.mark.slow
+def test_a_plain_run_replays_the_best_members_schedule(pbt_cli_run):
+    root, whole, _ = pbt_cli_run
+    schedule = json.loads((whole / "pbt_schedule.json").read_text())
+    text = PBT_FILE.split("sweep =")[0] + f"seeds = 2\nschedule = {str(whole / 'pbt_schedule.json')!r}\n"
+    (root / "replay.py").write_text(text)
+    proc = cli("replay.py", "--out", "replay", "--quiet", cwd=root)
+    _, err = proc.communicate(timeout=900)
+    assert proc.returncode == 0, err
+    import pandas as pd
+
+    hp = pd.read_csv(root / "replay" / "hyperparameters.csv")
+    assert sorted(hp["step"].unique()) == schedule["steps"]
+    for field, values in schedule["values"].items():
+        for step, value in zip(schedule["steps"], values):
+            np.testing.assert_allclose(hp[field][hp["step"] == step], value, rtol=1e-6)
+    assert not (root / "replay" / "pbt.csv").exists()  # a replay explores nothing
+
+
+def test_a_bad_pbt_block_in_a_config_file_is_one_error_line(tmp_path):
+    (tmp_path / "bad.py").write_text(PBT_FILE.replace("interval=200", "interval=150"))
+    proc = cli("bad.py", "--out", "bad", cwd=tmp_path)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2 and err.count("\n") == 1 and err.startswith("error: ") and "multiple of eval_every" in err, err
+    assert not (tmp_path / "bad").exists()

@@ -564,6 +564,7 @@ def fresh_choices(monkeypatch):
     from envs import swimmer
 
     monkeypatch.setattr(swimmer, "_AUTO_CHOICES", {})  # physics="auto" probes once per process: forget earlier probes
+    monkeypatch.setattr(swimmer, "KERNEL_BY_DEFAULT", True)  # what auto does once the kernel is the GPU default
     return swimmer
 
 
@@ -600,6 +601,20 @@ def test_auto_falls_back_to_the_xla_closed_form_with_one_warning(case, fresh_cho
     expected = {"old gpu": "compute capability 7.5; Triton needs 8.0", "no triton": "no Pallas Triton backend",
                 "does not compile": "failed to compile"}[case]
     assert expected in str(warned[0].message) and "XLA closed form" in str(warned[0].message)
+
+
+def test_auto_keeps_the_xla_closed_form_on_a_gpu_until_the_kernel_is_the_default(monkeypatch):
+    """Until a card has timed the kernel, ``auto`` on a GPU is the measured XLA closed form, with no probe and no warning."""
+    import warnings
+
+    from envs import swimmer
+
+    monkeypatch.setattr(swimmer, "_AUTO_CHOICES", {})
+    assert swimmer.KERNEL_BY_DEFAULT is False
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert swimmer.resolve_physics("auto", planar_chain.chain_from_model(MODEL), FRAME_SKIP, device=FakeGPU("9.0")) == "closed_form"
+    assert not swimmer._AUTO_CHOICES  # nothing was probed
 
 
 def test_auto_picks_the_kernel_where_it_compiles_and_matches(fresh_choices, monkeypatch):
