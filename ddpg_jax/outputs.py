@@ -498,7 +498,7 @@ def write_pbt_results(run_dir: str | Path, result, population: Population, pbt, 
     changes = "; ".join(f"{f} " + " -> ".join(f"{v:.3g}" for v in schedule["values"][f]) for f in fields)
     copies = len(result.pbt["step"])
     return (f"PBT: {copies} copies over {len(set(np.asarray(result.pbt['step']).tolist()))} exploit steps; the best member, "
-            f"{best} (final evaluation {finals[best]:.2f}), changed at steps {', '.join(f'{s:,}' for s in schedule['steps'])}: {changes}; "
+            f"{best} (final evaluation {finals[best]:.2f}), had from steps {', '.join(f'{s:,}' for s in schedule['steps'])}: {changes}; "
             f"a plain run replays it with schedule = \"<this run's directory>/{PBT_SCHEDULE}\" in its config file")
 
 
@@ -523,7 +523,7 @@ def plot_pbt(hp: pd.DataFrame, finals: pd.Series, fields: Sequence[str], path: s
     colourbar = fig.colorbar(matplotlib.cm.ScalarMappable(cmap=cmap), ax=axes[-1])
     colourbar.set_label("final rank (1: best)")
     colourbar.set_ticks([0, 1], labels=[str(len(rank)), "1"])
-    fig.suptitle(f"{title}: PBT's explored hyperparameters (one line per member, a copy jumps to its parent's line)")
+    fig.suptitle(f"{title}: explored hyperparameters, one line per member")
     fig.savefig(path, dpi=120)
     return Path(path)
 
