@@ -511,8 +511,8 @@ class _HyperparameterControl:
             agent = jax.vmap(algorithm.with_hparams)(state.members.agent, hparams)
             return state._replace(members=state.members._replace(agent=agent))
 
-        def copy(state, parent, step):
-            return state._replace(members=pbt_lib.copy_members(state.members, parent, pbt.copy_buffer, step))
+        def copy(state, child, parent, step):
+            return state._replace(members=pbt_lib.copy_members(state.members, child, parent, pbt.copy_buffer, step))
 
         self._set = jax.jit(set_hparams, donate_argnums=0)
         self._copy = jax.jit(copy, donate_argnums=0)
@@ -538,9 +538,9 @@ class _HyperparameterControl:
             return None
         replaced = change.parent != np.arange(n_real)
         if replaced.any():
-            parent = np.arange(members.size)
-            parent[:n_real] = change.parent
-            state = self._copy(state, jax.numpy.asarray(parent, np.int32), jax.numpy.asarray(step, np.int32))
+            child = np.flatnonzero(replaced)
+            as_int32 = lambda x: jax.numpy.asarray(x, np.int32)  # noqa: E731
+            state = self._copy(state, as_int32(child), as_int32(change.parent[child]), as_int32(step))
         hparams = self.device_hparams(sub, change.hparams, n_real)
         state = self._set(state, hparams)  # a copy's optimisers came with its parent's rates: every member gets its own
         rows = {"hyperparameters": pbt_lib.hparam_rows(step, members[:n_real], change.hparams, change.changed | replaced)}
@@ -617,7 +617,7 @@ class _ChunkLoop:
         """After a chunk: the schedule's values and PBT's exploit and explore, if due (kept in the position before its checkpoint)."""
         pbt = self.control.pbt
         fitness = lambda: slice_fitness(self.position.records.table("evaluations"), members[:n_real], pbt.fitness_window,  # noqa: E731
-                                        self.diverged)
+                                        self.diverged - self._replaced_since_diverging())
         changed = self.control.between_chunks(self.position.chunks_done * self.config.eval_every, state, self.position.live,
                                               sub, members, n_real, slice_index, fitness)
         if changed is None:
@@ -627,6 +627,17 @@ class _ChunkLoop:
             self.position.records.add(table, columns)
         self.position.state = state
         return state, hparams
+
+    def _replaced_since_diverging(self) -> set:
+        """Diverged members that PBT has since replaced by a copy of another: their fitness counts again."""
+        table, divergence = self.position.records, self.position.records.table("divergence")
+        if "pbt" not in table.schema:
+            return set()
+        rows = table.table("pbt")
+        first = {}
+        for member, step in zip(divergence["member"].tolist(), divergence["step"].tolist()):
+            first[member] = min(step, first.get(member, step))
+        return {m for m, s in zip(rows["member"].tolist(), rows["step"].tolist()) if m in first and s >= first[m]}
 
     def _only_first_divergence(self, rows: dict) -> dict:
         """``rows`` with divergence rows only for members not reported before: a diverged member stays so, its first step is kept."""

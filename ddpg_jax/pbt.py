@@ -204,20 +204,20 @@ def explore_value(rng: np.random.Generator, value: float, rule) -> np.float32:
     return np.clip(np.float32(out), np.float32(rule.low), np.float32(rule.high))
 
 
-def copy_members(members, parent: jax.Array, copy_buffer: bool, step: jax.Array):
-    """Every member's state replaced by its parent's (``parent[i] == i``: kept as it is).
+def copy_members(members, child: jax.Array, parent: jax.Array, copy_buffer: bool, step: jax.Array):
+    """``members`` with each ``child[i]``'s state replaced by ``parent[i]``'s (both [k] int32 member indices).
 
-    ``members`` is a population's ``MemberState`` (leading member axis); ``parent`` [P] int32.
-    A copied member's key is its parent's, folded with the exploit ``step`` and its own
-    index, so that it explores its own noise from there; with ``copy_buffer=False`` its replay
-    buffer stays its own. A member kept is bit for bit what it was."""
-    index = jnp.arange(parent.shape[0], dtype=parent.dtype)
-    copied = jax.tree.map(lambda x: jnp.take(x, parent, axis=0), members)
+    ``members`` is a population's ``MemberState`` (leading member axis). Only the children's
+    entries are written (a scatter, in place when the state is donated), so an exploit step
+    moves ``k`` members' state, not the population's. A child's key is its parent's folded
+    with the exploit ``step`` and its own index, so that it draws its own noise from there;
+    with ``copy_buffer=False`` its replay buffer stays its own. Every other member is bit for
+    bit what it was."""
+    copied = jax.tree.map(lambda x: x.at[child].set(jnp.take(x, parent, axis=0)), members)
     if not copy_buffer:
         copied = copied._replace(buffer=members.buffer)
-    forked = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, step), i))(copied.key, index)
-    kept = (parent == index).reshape((-1,) + (1,) * (forked.ndim - 1))
-    return copied._replace(key=jnp.where(kept, members.key, forked))
+    forked = jax.vmap(lambda k, i: jax.random.fold_in(jax.random.fold_in(k, step), i))(jnp.take(members.key, parent, axis=0), child)
+    return copied._replace(key=members.key.at[child].set(forked))
 
 
 # --------------------------------------------------------------------------- what a run leaves behind

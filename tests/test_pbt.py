@@ -68,14 +68,15 @@ def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     state = trainer.init(member_keys(population.seeds), population.hparams)
     state, _ = trainer.chunk(state, population.hparams)  # buffers, optimisers and noise with something in them
     parent = jnp.array([0, 0, 2, 1], jnp.int32)
+    children = jnp.array([1, 3], jnp.int32)  # 1 takes 0's state, 3 takes 1's (as it was: every copy reads the old state)
     for copy_buffer in (True, False):
-        copied = jax.jit(copy_members, static_argnums=2)(state.members, parent, copy_buffer, jnp.int32(100))
-        for child, p in enumerate(np.asarray(parent)):
+        copied = jax.jit(copy_members, static_argnums=3)(state.members, children, parent[children], copy_buffer, jnp.int32(100))
+        for member, p in enumerate(np.asarray(parent)):
             take = lambda tree, i: jax.tree.map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
-            got, want, own = take(copied, child), take(state.members, p), take(state.members, child)
+            got, want, own = take(copied, member), take(state.members, p), take(state.members, member)
             for field in got._fields:
-                expected = own if (field == "buffer" and not copy_buffer) or (field == "key" and p == child) else want
-                if field == "key" and p != child:  # forked: its own noise from here on, not its parent's replayed
+                expected = own if (field == "buffer" and not copy_buffer) or (field == "key" and p == member) else want
+                if field == "key" and p != member:  # forked: its own noise from here on, not its parent's replayed
                     assert not np.array_equal(got.key, want.key)
                     continue
                 for a, b in zip(jax.tree.leaves(getattr(got, field)), jax.tree.leaves(getattr(expected, field))):
