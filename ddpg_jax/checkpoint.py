@@ -37,10 +37,17 @@ PARAMS_DIR = "params"
 FORMAT_VERSION = 1
 _META_KEY = "__meta__"
 _TMP_SUFFIX = ".tmp"
-RUN_DIR_PATTERNS = (  # what this module writes into a run directory (see run_dir.RUN_ENTRIES)
-    re.escape(CHECKPOINT_FILE), re.escape(PARAMS_DIR),
-    rf"{re.escape(PARAMS_DIR)}\.orbax-checkpoint-tmp-\d+",  # orbax's, while params/ is written
-    rf"\..+{re.escape(_TMP_SUFFIX)}",  # write_atomic's temporaries, left by interrupted writes
+_PARAMS_DIRS = rf"{re.escape(PARAMS_DIR)}(\.orbax-checkpoint-tmp-\d+)?"  # params/, or orbax's folder while it writes params/
+_ORBAX_FILES = ("_CHECKPOINT_METADATA", "_METADATA", "_sharding", "commit_success.txt", "manifest.ocdbt", "descriptor")
+RUN_DIR_PATTERNS = (  # what this module writes into a run directory, as paths relative to it (see run_dir.RUN_PATHS)
+    re.escape(CHECKPOINT_FILE),
+    rf"\.[^/]+{re.escape(_TMP_SUFFIX)}",  # write_atomic's temporaries, left by interrupted writes
+    # params/ as orbax (OCDBT) lays it out: its metadata files, and its data files named by hashes.
+    _PARAMS_DIRS,
+    rf"{_PARAMS_DIRS}/({'|'.join(map(re.escape, _ORBAX_FILES))})",
+    rf"{_PARAMS_DIRS}/(ocdbt\.process_\d+|array_metadatas)",
+    rf"{_PARAMS_DIRS}/(ocdbt\.process_\d+/)?(d|d/[0-9a-f]+|manifest\.ocdbt)",
+    rf"{_PARAMS_DIRS}/array_metadatas/process_\d+",
 )
 
 

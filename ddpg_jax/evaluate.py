@@ -27,7 +27,7 @@ import pandas as pd
 
 import envs
 
-# What this module writes into a run directory, per --actor (the final actor's files have no suffix); see run_dir.RUN_ENTRIES.
+# What this module writes into a run directory, per --actor (the final actor's files have no suffix); see run_dir.RUN_PATHS.
 EVAL_FILE = "gymnasium_eval{suffix}.csv"
 SUMMARY_FILE = "gymnasium_summary{suffix}.md"
 RUN_DIR_PATTERNS = tuple(re.escape(name).replace(re.escape("{suffix}"), r"(_\w+)?") for name in (EVAL_FILE, SUMMARY_FILE))

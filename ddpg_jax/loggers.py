@@ -27,7 +27,6 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import re
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -37,8 +36,18 @@ from ddpg_jax.outputs import bootstrap_mean_ci
 from ddpg_jax.population import Population
 
 BACKENDS = {"tensorboard": "tensorboardX", "wandb": "wandb"}  # --log choice -> the module it needs
-RUN_DIR_ENTRIES = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> what it writes in RUN_DIR (W&B names its own)
-RUN_DIR_PATTERNS = tuple(re.escape(name) for name in RUN_DIR_ENTRIES.values())  # see run_dir.RUN_ENTRIES
+RUN_DIR_ENTRIES = {"tensorboard": "tensorboard", "wandb": "wandb"}  # --log choice -> the folder it writes in RUN_DIR
+_EVENT_FILE = r"events\.out\.tfevents\.\d+\.[^/]+"  # tensorboardX's name: time and host
+_WANDB_RUN = r"wandb/(offline-)?run-\d{8}_\d{6}-[a-z0-9]+"  # one folder per process that logged the W&B run
+# What --log writes into a run directory, as paths relative to it (see run_dir.RUN_PATHS): TensorBoard's event
+# files (a run in slices has a folder per slice, see TensorBoardLogger), and W&B's folders and files by W&B's names.
+# Below a W&B run folder's files/, logs/ and tmp/, the names are W&B's own choice (its media, code and logs).
+RUN_DIR_PATTERNS = (
+    "tensorboard", rf"tensorboard/(slice_\d+/)?{_EVENT_FILE}", r"tensorboard/slice_\d+",
+    "wandb", r"wandb/debug(-internal)?\.log", _WANDB_RUN, rf"{_WANDB_RUN}/run-[a-z0-9]+\.wandb(\.syncstate|\.synced)?",
+    rf"{_WANDB_RUN}/(files|logs|tmp)(/.+)?",
+)
+RUN_DIR_LINKS = (r"wandb/latest-run", r"wandb/debug(-internal)?\.log", rf"{_WANDB_RUN}/logs/.+")  # the symbolic links W&B makes
 POPULATION_METRIC = "eval/return/mean"  # one number per chunk for the whole run: TensorBoard's HParams metric
 
 

@@ -54,7 +54,7 @@ import envs
 from ddpg_jax import checkpoint
 from ddpg_jax.population import Population
 
-# The files this module writes, one name each. run_dir.RUN_ENTRIES gathers every writer's RUN_DIR_PATTERNS (what --force may delete).
+# The files this module writes, one name each. run_dir.RUN_PATHS gathers every writer's RUN_DIR_PATTERNS (what --force may delete).
 TABLE_FILES = {"episodes": "episodes", "evaluations": "eval", "losses": "losses", "divergence": "divergence", "summary": "summary"}
 TABLE_SUFFIXES = (".csv", ".parquet")  # every table as CSV, and as Parquet where pyarrow is importable
 SUMMARY_MARKDOWN = "summary.md"

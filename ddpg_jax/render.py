@@ -28,7 +28,7 @@ from envs.render import swimmer as swimmer_frames  # noqa: F401  (the notebooks 
 
 VIDEO_FILE = "member_{member}.gif"  # the default --out, in the run directory
 VIDEO_FORMATS = (".gif", ".mp4")
-RUN_DIR_PATTERNS = (rf"member_\d+({'|'.join(map(re.escape, VIDEO_FORMATS))})",)  # a video of a member, by default or --out (see run_dir.RUN_ENTRIES)
+RUN_DIR_PATTERNS = (rf"member_\d+({'|'.join(map(re.escape, VIDEO_FORMATS))})",)  # a video of a member, by default or --out (see run_dir.RUN_PATHS)
 
 
 def rollout(trainer, actor_params, steps: int, seed: int = 0):

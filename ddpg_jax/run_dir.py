@@ -17,8 +17,10 @@
   included), so a lock is never stale, and the file is never deleted (deleting a lock
   file races with the next process that opens it).
 * **What --force may delete.** Only a run directory of this program: a directory with a
-  ``config.json`` whose every entry is one that a run writes (:data:`RUN_ENTRIES`, composed
-  of the names that each writer exports as ``RUN_DIR_PATTERNS``; :func:`check_out_dir`). It never deletes anything else, and ``--out`` is never ``.``,
+  ``config.json`` whose every path, at every depth (inside ``params/``, ``tensorboard/`` and
+  ``wandb/`` too), is one that a run writes (:data:`RUN_PATHS`, composed of the paths that each
+  writer exports as ``RUN_DIR_PATTERNS``, matched whole; :func:`foreign_paths`), and whose
+  folders this process may change. It never deletes anything else, and ``--out`` is never ``.``,
   the current directory or one of its parents, or a symbolic link.
 
 Every refusal is a :class:`RunDirError`, a :class:`UsageError`: one line for the user.
@@ -50,12 +52,14 @@ LOCK_FILE = ".lock"
 CONFIG_FILE = "config.json"
 RUN_DIR_PATTERNS = (re.escape(CONFIG_FILE), re.escape(LOCK_FILE))
 
-# What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it, as each
-# writer names it; a directory holding anything else is not deleted by --force.
-RUN_ENTRIES = tuple(re.compile(pattern) for pattern in (
+# What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it, as each writer
+# names it: paths relative to the run directory, matched whole, at every depth. A directory holding anything
+# else is not deleted by --force. Symbolic links are a writer's only where it names them as links (W&B's).
+RUN_PATHS = tuple(re.compile(pattern) for pattern in (
     *RUN_DIR_PATTERNS, *outputs.RUN_DIR_PATTERNS, *checkpoint.RUN_DIR_PATTERNS, *loggers.RUN_DIR_PATTERNS,
     *evaluate.RUN_DIR_PATTERNS, *render.RUN_DIR_PATTERNS,
 ))
+RUN_LINKS = tuple(re.compile(pattern) for pattern in loggers.RUN_DIR_LINKS)
 
 
 # --------------------------------------------------------------------------- the spec
@@ -221,12 +225,33 @@ def lock(directory: str | os.PathLike) -> RunLock:
 
 
 # --------------------------------------------------------------------------- checks (no writes)
-def foreign_entries(directory: Path) -> list[str]:
-    """Entries of ``directory`` that no run writes (symbolic links included), sorted."""
-    return sorted(
-        p.name for p in directory.iterdir()
-        if p.is_symlink() or not any(pattern.fullmatch(p.name) for pattern in RUN_ENTRIES)
-    )
+def foreign_paths(directory: Path) -> list[str]:
+    """Paths under ``directory`` that no run writes (relative, '/'-separated, sorted), at every depth.
+
+    A foreign folder is one path (nothing below it is looked at); a folder of a run's is
+    looked into. A folder that cannot be read or changed raises :class:`RunDirError`:
+    --force could not delete what is in it.
+    """
+    foreign = []
+
+    def walk(folder: Path, prefix: str) -> None:
+        _check_access(directory, folder)
+        for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+            path = prefix + entry.name
+            link = entry.is_symlink()
+            if not any(pattern.fullmatch(path) for pattern in (RUN_LINKS if link else RUN_PATHS)):
+                foreign.append(path)
+            elif not link and entry.is_dir():
+                walk(Path(entry.path), path + "/")
+
+    walk(directory, "")
+    return foreign
+
+
+def _check_access(run_dir: Path, folder: Path) -> None:
+    if not os.access(folder, os.R_OK | os.W_OK | os.X_OK):
+        where = "it" if folder == run_dir else repr(folder.relative_to(run_dir).as_posix())
+        raise RunDirError(f"cannot replace run directory {str(run_dir)!r}: no permission to delete what is in {where}")
 
 
 def is_empty(directory: Path) -> bool:
@@ -263,13 +288,11 @@ def check_out_dir(run_dir: Path, force: bool) -> None:
         raise RunDirError(f"run directory {text!r} already exists; pass --force to replace it, or --resume to continue it")
     if not (run_dir / CONFIG_FILE).is_file():
         raise RunDirError(f"{text!r} is not a run directory; refusing to delete it, even with --force (it has no {CONFIG_FILE})")
-    foreign = foreign_entries(run_dir)
+    foreign = foreign_paths(run_dir)  # and every folder it would delete from can be changed
     if foreign:
         more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
         raise RunDirError(f"{text!r} is not a run directory; refusing to delete it, even with --force "
                           f"(it holds {foreign[0]!r}{more}, which no run writes)")
-    if not os.access(run_dir, os.W_OK | os.X_OK):
-        raise RunDirError(f"cannot replace run directory {text!r}: no permission to write in it")
 
 
 # --------------------------------------------------------------------------- claims (writes)
@@ -312,10 +335,13 @@ def clear(run_dir: Path) -> None:
     for entry in run_dir.iterdir():
         if entry.name == LOCK_FILE:
             continue
-        if entry.is_dir() and not entry.is_symlink():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()
+        try:
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+        except OSError as e:  # checked before (check_out_dir), so only what changed since, e.g. a read-only filesystem
+            raise RunDirError(f"cannot replace run directory {str(run_dir)!r}: {e.strerror or e} ({e.filename})") from None
 
 
 def _mkdir_exclusive(path: Path, shown: Path) -> bool:

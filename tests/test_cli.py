@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -227,6 +228,67 @@ def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
     fails([config, "--out", run_dir, "--force"], capsys, "(it holds 'my_notes.txt', which no run writes)")
     fails([config, "--out", tmp_path / "project", "--force"], capsys, "(it holds 'config.json', which no run writes)")
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("foreign", ["params/NOTES.txt", "tensorboard/analysis.ipynb", "wandb/offline-run-20260101_000000-abc/mine.txt",
+                                     "tensorboard/slice_0/notes.md", "params/ocdbt.process_0/d/notes"])
+def test_force_looks_inside_the_folders_a_run_writes(tmp_path, capsys, foreign):
+    """A file of the user's inside params/, tensorboard/ or wandb/ makes --force refuse, naming it; nothing is deleted."""
+    run_dir = fake_run_dir(tmp_path / "run")
+    for ours in ("params/_METADATA", "params/ocdbt.process_0/d/0a1b", "tensorboard/events.out.tfevents.1797490518.host",
+                 "wandb/offline-run-20260101_000000-abc/run-abc.wandb"):
+        (run_dir / ours).parent.mkdir(parents=True, exist_ok=True)
+        (run_dir / ours).write_text("a run's")
+    (run_dir / foreign).parent.mkdir(parents=True, exist_ok=True)
+    (run_dir / foreign).write_text("the user's")
+    before = snapshot(tmp_path)
+    fails([write_config(tmp_path), "--out", run_dir, "--force"], capsys, f"(it holds {foreign!r}, which no run writes)")
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("foreign", ["config.json.bak", "summary.csv.orig", "eval.csv~", "params.old", "member_1.gif.bak"])
+def test_force_matches_names_whole(tmp_path, capsys, foreign):
+    """A name that only starts like one a run writes is the user's (a pattern matched by prefix would let it through)."""
+    run_dir = fake_run_dir(tmp_path / "run")
+    (run_dir / foreign).write_text("a backup")
+    before = snapshot(tmp_path)
+    fails([write_config(tmp_path), "--out", run_dir, "--force"], capsys, f"(it holds {foreign!r}, which no run writes)")
+    assert snapshot(tmp_path) == before
+
+
+# The command line in a process that, when it is root's, becomes nobody once its modules are imported (permissions do
+# not bind root; and nobody may not read the interpreter's own files under /root, so it could not start as nobody).
+AS_NOBODY = ("import os, sys; from ddpg_jax import run\n"
+             "if os.geteuid() == 0:\n    os.setgid(65534); os.setuid(65534)\n"
+             "sys.exit(run.main(sys.argv[1:]))")
+
+
+def test_force_on_a_folder_it_may_not_change_is_one_line_and_deletes_nothing():
+    """A read-only params/: --force cannot delete what is in it, so it deletes nothing and says so in one line."""
+    root = Path(tempfile.mkdtemp(prefix="ddpg_jax_readonly_"))  # not under pytest's tmp_path, which only root may enter
+    try:
+        root.chmod(0o777)
+        config = write_config(root)
+        run_dir = fake_run_dir(root / "run")
+        (run_dir / "params").mkdir()
+        (run_dir / "params" / "_METADATA").write_text("{}")
+        for p in [run_dir, *run_dir.rglob("*")]:
+            if p.is_dir():
+                p.chmod(0o777)
+            else:
+                p.chmod(0o666)
+        if os.geteuid() == 0:
+            os.chown(run_dir, 65534, -1)  # the run is nobody's, its params/ root's and read-only to nobody
+        (run_dir / "params").chmod(0o555)
+        before = snapshot(root)
+        done = subprocess.run([sys.executable, "-c", AS_NOBODY, str(config), "--out", str(run_dir), "--force"], cwd=root,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr == f"error: cannot replace run directory {str(run_dir)!r}: no permission to delete what is in 'params'\n"
+        assert snapshot(root) == before
+    finally:
+        subprocess.run(["chmod", "-R", "u+rwx", str(root)], check=True)
+        shutil.rmtree(root)
 
 
 def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):

@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from ddpg_jax import Config, loggers, make_population, run
-from ddpg_jax.run_dir import foreign_entries
+from ddpg_jax.run_dir import foreign_paths
 from ddpg_jax.outputs import bootstrap_mean_ci
 
 CONFIG = """
@@ -143,7 +143,7 @@ def test_offline_wandb_run_files_hold_the_records_and_the_config(logged_run):
 def test_force_replaces_a_run_that_logged(logged_run, tmp_path, capsys):
     """What --log writes (tensorboard/, wandb/) is part of a run directory: --force replaces such a run."""
     assert {"tensorboard", "wandb"} <= {p.name for p in logged_run.iterdir()}
-    assert foreign_entries(logged_run) == []
+    assert foreign_paths(logged_run) == []
     copy = tmp_path / "run"
     shutil.copytree(logged_run, copy, symlinks=True)  # the module's run stays as the other tests read it
     (tmp_path / "cfg.py").write_text(CONFIG)
@@ -151,7 +151,7 @@ def test_force_replaces_a_run_that_logged(logged_run, tmp_path, capsys):
     assert "error" not in capsys.readouterr().err
     assert "wandb" not in {p.name for p in copy.iterdir()}  # replaced: this run logged to TensorBoard only
     assert glob.glob(str(copy / "tensorboard" / "events.out.tfevents.*"))
-    assert foreign_entries(copy) == []
+    assert foreign_paths(copy) == []
 
 
 def test_a_missing_backend_is_one_error_line(tmp_path, capsys, monkeypatch):
