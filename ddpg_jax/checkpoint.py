@@ -22,10 +22,13 @@ JAX PRNG keys in this project are raw ``uint32`` arrays, so they are plain array
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import re
+import sys
 import tempfile
+import traceback
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -219,9 +222,9 @@ def save_params(run_dir: str | os.PathLike, params: Mapping[str, Any]) -> Path:
     import orbax.checkpoint as ocp  # deferred: orbax is slow to import and only needed here
 
     path = (Path(run_dir) / PARAMS_DIR).absolute()
-    checkpointer = ocp.StandardCheckpointer()
-    checkpointer.save(path, jax.tree.map(np.asarray, dict(params)), force=True)
-    checkpointer.wait_until_finished()
+    with ocp.StandardCheckpointer() as checkpointer:  # closed once written: no thread or event loop outlives it
+        checkpointer.save(path, jax.tree.map(np.asarray, dict(params)), force=True)
+        checkpointer.wait_until_finished()
     return path
 
 
@@ -238,4 +241,35 @@ def load_params(run_dir: str | os.PathLike) -> dict:
     path = (Path(run_dir) / PARAMS_DIR).absolute()
     if not path.is_dir():
         raise FileNotFoundError(f"no saved parameters at {path}")
-    return ocp.StandardCheckpointer().restore(path)
+    try:
+        with ocp.StandardCheckpointer() as checkpointer:  # closed however it ends: its threads and event loop go with it
+            return checkpointer.restore(path)
+    except Exception as e:  # orbax and tensorstore raise many kinds (ValueError, OSError, JSON and Unicode errors, ...)
+        _ignore_abandoned_reads(path)
+        detail = (str(e).strip().splitlines() or [""])[0].split(" [tensorstore_spec=")[0]  # the spec is a page of JSON
+        raise CheckpointError(f"the saved parameters in {path} are unreadable ({type(e).__name__}: {detail})") from None
+
+
+def _ignore_abandoned_reads(path: Path) -> None:
+    """Drop what a failed restore of ``path`` leaves behind, and nothing else: its error is reported already.
+
+    When one read of a restore fails, orbax's ``asyncio.run`` ends and closes its event loop;
+    tensorstore then finishes the other reads on its own threads. Each one's callback
+    (``loop.call_soon_threadsafe``) finds the loop closed, a ``RuntimeError: Event loop is
+    closed`` for ``sys.unraisablehook``, and each failed read's future is collected with its
+    error unread, which asyncio logs ("Future exception was never retrieved"): a page of
+    tracebacks after the one error line, as the process goes on or ends.
+    """
+    previous = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        error, frames = unraisable.exc_value, traceback.extract_tb(unraisable.exc_traceback)
+        if not (isinstance(error, RuntimeError) and str(error) == "Event loop is closed" and any(f.name == "call_soon_threadsafe" for f in frames)):
+            previous(unraisable)
+
+    def unread_error_of_this_restore(record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        return not (record.getMessage().startswith("Future exception was never retrieved") and str(path) in str(error))
+
+    sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(unread_error_of_this_restore)

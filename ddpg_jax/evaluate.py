@@ -107,38 +107,57 @@ def load_actor(run_dir: str | Path, actor: str, algorithm):
     return params[name]
 
 
+def diverged_members(run_dir: str | Path) -> dict[int, int]:
+    """Member -> the step it diverged at in training, from the run's ``divergence.csv`` (none, or no such file: empty)."""
+    from ddpg_jax import outputs
+
+    path = outputs.table_csv(run_dir, "divergence")
+    if not path.is_file():
+        return {}
+    table = pd.read_csv(path)
+    return dict(zip(table["member"].astype(int).tolist(), table["step"].astype(int).tolist()))
+
+
 def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,
                  actor: str = "final") -> pd.DataFrame:
-    """Gymnasium returns of a finished run's members, one row per member and episode.
+    """Gymnasium returns of a finished run's members, one row per member and episode (member, combination and seed as integers).
 
-    ``actor`` is ``"final"`` (the actor at the end of training) or ``"best"`` (each
-    member's actor at its best in-JAX evaluation; chosen on the JAX environment, then
-    measured here on fresh Gymnasium episodes)."""
+    ``members`` (default: all) that diverged in training are left out, as the run's summary
+    leaves them out (their networks are not finite); ``actor`` is ``"final"`` (the actor at
+    the end of training) or ``"best"`` (each member's actor at its best in-JAX evaluation;
+    chosen on the JAX environment, then measured here on fresh Gymnasium episodes)."""
+    from ddpg_jax import outputs
     from ddpg_jax.run_dir import read_run_dir
     from ddpg_jax.train import make_train
 
     spec, _ = read_run_dir(run_dir)
     population = spec.population()
-    trainer = make_train(spec.config)
-    params = load_actor(run_dir, actor, trainer.algorithm)
-    ids = np.arange(population.size) if members is None else np.asarray(members)
-    bad = ids[(ids < 0) | (ids >= population.size)]
+    asked = np.arange(population.size) if members is None else np.asarray(members, np.int64)
+    bad = asked[(asked < 0) | (asked >= population.size)]
     if bad.size:
         raise ValueError(f"member {int(bad[0])} does not exist (the run has members 0..{population.size - 1})")
-    params = jax.tree.map(lambda x: np.asarray(x)[ids], params)
+    ids = asked[~np.isin(asked, list(diverged_members(run_dir)))]
+    if ids.size == 0:
+        raise ValueError(f"every member asked for ({asked.size}) diverged in training (see divergence.csv): nothing to evaluate")
+    trainer = make_train(spec.config)
+    params = jax.tree.map(lambda x: np.asarray(x)[ids], load_actor(run_dir, actor, trainer.algorithm))
     result = gymnasium_returns(spec.config, params, episodes, seed, trainer)
-    table = pd.DataFrame(population.member_table()).set_index("member").loc[ids].reset_index()
-    rows = []
-    for i in range(len(ids)):
-        for e in range(episodes):
-            rows.append({**table.iloc[i].to_dict(), "episode": e, "return": result["return"][i, e],
-                         "length": int(result["length"][i, e]), "terminated": bool(result["terminated"][i, e])})
-    return pd.DataFrame(rows)
+    table = outputs.member_frame(population).set_index("member").loc[ids].reset_index()  # integer ids, float swept values
+    table = table.loc[table.index.repeat(episodes)].reset_index(drop=True)
+    table["episode"] = np.tile(np.arange(episodes), ids.size)
+    table["return"] = result["return"].reshape(-1)
+    table["length"] = result["length"].reshape(-1).astype(np.int64)
+    table["terminated"] = result["terminated"].reshape(-1)
+    return table
 
 
-def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, actor: str = "final") -> pd.DataFrame:
+def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, actor: str = "final",
+              diverged_combinations: Sequence[int] = ()) -> pd.DataFrame:
     """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX eval
-    of the same actor (the last evaluation for ``final``, each member's best for ``best``)."""
+    of the same actor (the last evaluation for ``final``, each member's best for ``best``).
+
+    ``diverged_combinations`` has the combination of each member left out because it
+    diverged: ``diverged`` counts them, and ``seeds`` the seeds the mean is over."""
     from ddpg_jax import outputs
 
     per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
@@ -150,15 +169,17 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
             jax_eval = per_eval.groupby("member").max()
         else:
             jax_eval = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
+    diverged = pd.Series(list(diverged_combinations), dtype=np.int64).value_counts()
     rows = []
-    for combo, group in per_member.groupby("combination"):
-        mean, lo, hi = outputs.bootstrap_mean_ci(group["return"].to_numpy())
-        row = {"combination": combo, "seeds": len(group), "gymnasium mean": mean, "ci low": lo, "ci high": hi,
-               "gymnasium median": float(np.median(group["return"]))}
+    for combo in sorted(set(per_member["combination"].tolist()) | set(diverged.index.tolist())):
+        group = per_member[per_member["combination"] == combo]
+        mean, lo, hi = outputs.bootstrap_mean_ci(group["return"].to_numpy()) if len(group) else (np.nan,) * 3
+        row = {"combination": int(combo), "seeds": len(group), "diverged": int(diverged.get(combo, 0)), "gymnasium mean": mean,
+               "ci low": lo, "ci high": hi, "gymnasium median": float(np.median(group["return"])) if len(group) else np.nan}
         if threshold is not None:
-            row["solved"] = float(np.mean(group["return"] >= threshold))
+            row["solved"] = float(np.mean(group["return"] >= threshold)) if len(group) else np.nan
         if jax_eval is not None:
-            row[f"in-JAX {actor} eval"] = float(jax_eval.loc[group["member"]].mean())
+            row[f"in-JAX {actor} eval"] = float(jax_eval.loc[group["member"]].mean()) if len(group) else np.nan
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -172,23 +193,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode's reset")
     add_actor_argument(parser, best="each member's actor at its best in-JAX evaluation")
     args = parser.parse_args(argv)
+    from ddpg_jax import paths
+    from ddpg_jax.checkpoint import CheckpointError
     from ddpg_jax.run_dir import UsageError, read_run_dir
 
     try:
         if args.episodes < 1:
             raise ValueError("--episodes must be >= 1")
-        spec, _ = read_run_dir(args.run_dir)
-        df = evaluate_run(args.run_dir, args.episodes, args.member, args.seed, args.actor)
-    except (UsageError, ValueError, FileNotFoundError) as e:
+        run_dir = paths.check_path(args.run_dir, "run directory", directory=True, must_exist=True, access=paths.READ | paths.WRITE)
+        spec, _ = read_run_dir(run_dir)
+        df = evaluate_run(run_dir, args.episodes, args.member, args.seed, args.actor)
+    except (UsageError, ValueError, FileNotFoundError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    population = spec.population()
+    asked = range(population.size) if args.member is None else dict.fromkeys(args.member)
+    left_out = [m for m in asked if m not in set(df["member"].tolist())]
     suffix = "" if args.actor == "final" else f"_{args.actor}"
-    df.to_csv(Path(args.run_dir) / EVAL_FILE.format(suffix=suffix), index=False)
-    summary = summarise(df, args.run_dir, spec.threshold, args.actor)
+    df.to_csv(run_dir / EVAL_FILE.format(suffix=suffix), index=False)
+    summary = summarise(df, run_dir, spec.threshold, args.actor, [int(population.combination[m]) for m in left_out])
     text = f"# Gymnasium {gymnasium_id(spec.config.env)} evaluation of {args.run_dir} ({args.actor} actor)\n\n"
     text += f"{args.episodes} episodes per member, deterministic actor, resets seeded from {args.seed}.\n\n"
+    if left_out:
+        text += (f"Left out: {len(left_out)} of {len(asked)} members, which diverged in training (see divergence.csv): "
+                 f"{', '.join(map(str, left_out))}.\n\n")
     text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
-    (Path(args.run_dir) / SUMMARY_FILE.format(suffix=suffix)).write_text(text + "\n")
+    (run_dir / SUMMARY_FILE.format(suffix=suffix)).write_text(text + "\n")
     print(text)
     return 0
 

@@ -150,10 +150,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_actor_argument(parser, best="the actor of the member's best in-JAX evaluation")
     args = parser.parse_args(argv)
     use_gl_backend()
+    from ddpg_jax import paths
     from ddpg_jax.run_dir import UsageError
 
     try:
-        path, total = render_member(args.run_dir, args.member, args.out, args.steps, args.seed, args.every, args.actor)
+        run_dir = paths.check_path(args.run_dir, "run directory", directory=True, must_exist=True, access=paths.READ)
+        out = Path(args.out) if args.out else run_dir / VIDEO_FILE.format(member=args.member)
+        paths.check_path(out, "--out" if args.out else "the video", directory=False, access=paths.WRITE)
+        path, total = render_member(run_dir, args.member, out, args.steps, args.seed, args.every, args.actor)
     except (UsageError, ValueError, FileNotFoundError, RuntimeError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -37,7 +37,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ddpg_jax import checkpoint, driver, loggers, memory, outputs, renamed, sharding
+from ddpg_jax import checkpoint, driver, loggers, memory, outputs, paths, renamed, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import Population
 from ddpg_jax.progress import ProgressBar, timing_lines
@@ -350,6 +350,7 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     given = [flag for flag, on in conflicting.items() if on]
     if given:
         raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
+    paths.check_path(args.resume, "--resume", directory=True, access=paths.READ | paths.WRITE)
     spec, record = read_run_dir(args.resume)
     if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
         raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
@@ -371,6 +372,8 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     population = _population(spec)
     if args.out is not None:  # None: a new default directory, named when it is claimed
         check_out_dir(args.out, args.force)
+    else:  # what its name will be like, in a folder that can be written
+        paths.check_path(default_run_dir(spec.name), "the run directory", access=paths.WRITE)
     trainer = _trainer(spec.config)
     try:
         memory_plan = memory.plan_for_devices(population.size, trainer, args.memory_limit, spec.config.members_per_slice)
@@ -491,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         held = claim_run_dir(plan, args.force)  # the first write: everything before it only reads
     except SystemExit as e:  # --help
         return int(e.code or 0)
-    except UsageError as e:
+    except (UsageError, paths.PathError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     try:

@@ -28,6 +28,7 @@ Every refusal is a :class:`RunDirError`, a :class:`UsageError`: one line for the
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -39,7 +40,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ddpg_jax import checkpoint, evaluate, loggers, outputs, render, renamed, sharding
+from ddpg_jax import checkpoint, evaluate, loggers, outputs, paths, render, renamed, sharding
 from ddpg_jax.config import Config
 from ddpg_jax.population import Population, make_population
 
@@ -266,6 +267,7 @@ def check_out_dir(run_dir: Path, force: bool) -> None:
     replaced with ``force`` if it is a run directory (see the module docstring).
     """
     text = str(run_dir)
+    paths.check_name(run_dir, "--out")  # a name too long or with a control character would fail half-way
     if run_dir.is_symlink():
         raise RunDirError(f"--out {text!r} is a symbolic link (to {os.readlink(run_dir)!r}); give a real directory")
     resolved, cwd = run_dir.resolve(), Path.cwd().resolve()
@@ -309,16 +311,18 @@ def claim(run_dir: Path | None, force: bool = False, name: str = "run", root: Pa
     written it since :func:`check_out_dir`; with ``force`` its entries are then deleted.
     """
     if run_dir is None:
-        _makedirs(root, root)
-        for _ in range(1000):
-            candidate = default_run_dir(name, root)
-            if _mkdir_exclusive(candidate, candidate):
-                return candidate, lock(candidate)
-        raise RunDirError(f"could not find a free run directory name under {str(root)!r}")
+        created = _makedirs(root, root)
+        with _removed_on_failure(created):
+            for _ in range(1000):
+                candidate = default_run_dir(name, root)
+                if _mkdir_exclusive(candidate, candidate):
+                    return candidate, lock(candidate)
+            raise RunDirError(f"could not find a free run directory name under {str(root)!r}")
     check_out_dir(run_dir, force)
-    _makedirs(run_dir.parent, run_dir)
-    if _mkdir_exclusive(run_dir, run_dir):
-        return run_dir, lock(run_dir)
+    created = _makedirs(run_dir.parent, run_dir)
+    with _removed_on_failure(created):
+        if _mkdir_exclusive(run_dir, run_dir):
+            return run_dir, lock(run_dir)
     held = lock(run_dir)  # it exists: take it over first, then look at it
     try:
         check_out_dir(run_dir, force)
@@ -355,8 +359,33 @@ def _mkdir_exclusive(path: Path, shown: Path) -> bool:
         raise RunDirError(f"cannot create run directory {str(shown)!r}: {e.strerror or e}") from None
 
 
-def _makedirs(path: Path, shown: Path) -> None:
+def _makedirs(path: Path, shown: Path) -> list[Path]:
+    """Create ``path`` and its missing parents; returns those it created, outermost first."""
+    missing = [p for p in (path, *path.parents) if not p.exists()][::-1]
+    created = []
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        for folder in missing:
+            folder.mkdir(exist_ok=True)
+            created.append(folder)
     except OSError as e:
+        _remove_empty(created)
         raise RunDirError(f"cannot create run directory {str(shown)!r}: {e.strerror or e}") from None
+    return created
+
+
+@contextlib.contextmanager
+def _removed_on_failure(created: list[Path]):
+    """Remove the (still empty) folders ``created`` for a claim that fails: a refused run leaves no ``runs/`` behind."""
+    try:
+        yield
+    except BaseException:
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in reversed(folders):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty: another process put something there since
+            pass

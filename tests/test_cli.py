@@ -218,6 +218,25 @@ def test_out_never_names_the_current_directory_its_parents_a_link_or_an_unwritab
     assert snapshot(tmp_path) == before and not Path("/proc/ddpg_jax_run").exists()
 
 
+LONG_NAME = "x" * 300  # more than any filesystem's NAME_MAX (255 bytes on Linux)
+
+
+def test_a_path_the_filesystem_cannot_take_is_one_line_and_creates_nothing(tmp_path, capsys, monkeypatch):
+    """Too long a name or path, or a control character: refused before anything is made (no runs/ left behind)."""
+    config = write_config(tmp_path)
+    long_named = write_config(tmp_path, TINY.replace('name = "tiny"', f"name = {LONG_NAME!r}"), "long.py")
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    fails([config, "--out", LONG_NAME], capsys, "is 300 bytes long; this filesystem allows 255")
+    fails([config, "--out", f"runs/{LONG_NAME}/deeper"], capsys, "is 300 bytes long; this filesystem allows 255")
+    fails([config, "--out", "/".join(["d" * 200] * 25)], capsys, "bytes long as an absolute path; this system allows 4095")
+    fails([config, "--out", "runs/one\ntwo"], capsys, "holds the control character '\\n'")
+    fails([long_named], capsys, "the run directory 'runs/xxxx")  # the default name, from the config's name
+    fails(["--resume", LONG_NAME], capsys, "--resume 'xxxx")
+    fails(["--resume", "runs/\x1b[2J"], capsys, "holds the control character '\\x1b'")
+    assert snapshot(tmp_path) == before
+
+
 def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
     config = write_config(tmp_path)
     run_dir = fake_run_dir(tmp_path / "run")

@@ -197,3 +197,60 @@ print(json.dumps(dict(n=len(frames), shape=list(frames[0].shape), std=float(np.s
     result = json.loads(out.stdout.strip().splitlines()[-1])
     assert result["n"] == 11 and result["shape"] == [48, 64, 3] and result["std"] > 1.0  # the scene was drawn
     assert (tmp_path / "swim.gif").stat().st_size > 0
+
+
+LONG_NAME = "x" * 300  # more than any filesystem's NAME_MAX (255 bytes on Linux)
+
+
+def test_evaluate_and_render_check_the_paths_they_are_given(run_dir, tmp_path, capsys):
+    for main in (evaluate.main, render.main):
+        assert main([str(tmp_path / LONG_NAME)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: run directory ") and "is 300 bytes long; this filesystem allows 255" in err and err.count("\n") == 1, err
+    assert render.main([str(run_dir), "--out", str(tmp_path / "videos" / LONG_NAME / "m.gif")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --out ") and "is 300 bytes long" in err and err.count("\n") == 1, err
+    assert not (tmp_path / "videos").exists()
+
+
+def test_evaluate_leaves_diverged_members_out_as_the_summary_does(run_dir, tmp_path, capsys):
+    """Members 1 and 3 diverged in training (divergence.csv): they are not evaluated, and the summary says so."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    pd.DataFrame({"member": [1, 3], "combination": [0, 1], "seed": [1, 1], "ou_theta": [0.1, 0.25], "step": [500, 1000]}).to_csv(
+        run / "divergence.csv", index=False)
+    assert evaluate.main([str(run), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "Left out: 2 of 4 members, which diverged in training (see divergence.csv): 1, 3." in out
+    rows = pd.read_csv(run / "gymnasium_eval.csv")
+    assert rows["member"].tolist() == [0, 0, 2, 2] and rows["episode"].tolist() == [0, 1, 0, 1]
+    for column in ("member", "combination", "seed", "episode", "length"):
+        assert rows[column].dtype == np.int64, column  # written as 0, not 0.0
+    summary = (run / "gymnasium_summary.md").read_text()
+    assert "| diverged |" in summary.replace("|   diverged |", "| diverged |") or "diverged" in summary
+    table = evaluate.summarise(rows, run, 90.0, "final", [0, 1])
+    assert table["seeds"].tolist() == [1, 1] and table["diverged"].tolist() == [1, 1]
+    assert table["gymnasium mean"].tolist() == [rows[rows.member == 0]["return"].mean(), rows[rows.member == 2]["return"].mean()]
+    assert evaluate.main([str(run), "--member", "1"]) == 2
+    assert "every member asked for (1) diverged in training" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("corrupt", ["_METADATA", "manifest.ocdbt", "d"])
+def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt):
+    """In a new process, as a user runs it: one error line, no orbax or asyncio noise as the process ends."""
+    import shutil
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    target = run / "params" / corrupt
+    for path in sorted(target.iterdir()) if target.is_dir() else [target]:
+        path.write_bytes(b"\xf9 not what orbax wrote")
+    for tool in ("evaluate", "render"):
+        done = subprocess.run([sys.executable, "-m", f"ddpg_jax.{tool}", str(run), "--episodes" if tool == "evaluate" else "--steps", "1"],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr.startswith(f"error: the saved parameters in {run / 'params'} are unreadable (") and done.stderr.count("\n") == 1, done.stderr
