@@ -25,6 +25,7 @@ summary, plots, the divergence warning) in :mod:`ddpg_jax.outputs`; live logs in
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import difflib
 import math
@@ -59,7 +60,10 @@ def load_config_file(path: str | Path) -> RunSpec:
     if not path.is_file():
         raise UsageError(f"config file {str(path)!r} {'is a directory' if path.is_dir() else 'does not exist'}")
     try:
-        namespace = runpy.run_path(str(path), run_name="__ddpg_jax_config__")
+        with _hard_exits_raise():
+            namespace = runpy.run_path(str(path), run_name="__ddpg_jax_config__")
+    except _HardExit as e:
+        raise UsageError(f"{path} called os.{e.how}({e.code}) while it was read; a config file only defines config, sweep, seeds, ...") from None
     except SyntaxError as e:
         raise UsageError(f"{path}:{e.lineno}: syntax error: {e.msg}") from None
     except ConfigError as e:
@@ -74,6 +78,8 @@ def load_config_file(path: str | Path) -> RunSpec:
     except Exception as e:
         old = renamed.old_name_in(e)  # Config(members_per_chunk=4): say what it is called now
         raise UsageError(f"{path}: {renamed.message(old)}" if old else f"{path} raised {type(e).__name__}: {e}") from None
+    except BaseException as e:  # e.g. GeneratorExit or a BaseException of its own: still bad input, not a crash
+        raise UsageError(f"{path} raised {type(e).__name__}{f': {e}' if str(e) else ''} while it was read") from None
     _check_config_file_names(path, namespace)
 
     config = namespace.get("config")
@@ -100,6 +106,39 @@ def load_config_file(path: str | Path) -> RunSpec:
     if not _NAME_PATTERN.match(spec.name):
         raise UsageError(f"{path}: name {spec.name!r} must be letters, digits, '.', '_' or '-' (it names the run directory)")
     return spec
+
+
+class _HardExit(BaseException):
+    """``os._exit`` or ``os.abort`` called by a config file, raised instead of ending the process."""
+
+    def __init__(self, how: str, code: Any = ""):
+        super().__init__(how, code)
+        self.how, self.code = how, code
+
+
+@contextlib.contextmanager
+def _hard_exits_raise():
+    """While a config file runs, ``os._exit`` and ``os.abort`` raise :class:`_HardExit` instead of ending the process.
+
+    They end the process without unwinding, so no ``except`` sees them. The other way to
+    catch them, running the file in a child process first, would run its side effects twice
+    and pay a second interpreter's start (jax's import included) on every run; replacing the
+    two functions for the file's run costs nothing and restores them however it ends.
+    (A config file that kills its own process with a signal still can.)
+    """
+    saved = os._exit, os.abort
+
+    def hard_exit(code):
+        raise _HardExit("_exit", code)
+
+    def abort():
+        raise _HardExit("abort")
+
+    os._exit, os.abort = hard_exit, abort
+    try:
+        yield
+    finally:
+        os._exit, os.abort = saved
 
 
 def _name_from_stem(stem: str) -> str:

@@ -123,6 +123,11 @@ BAD_FILES = [
     ("import sys\nsys.exit(0)\n", "called exit(0) while it was read"),
     ("raise SystemExit('done here')\n", "called exit('done here') while it was read"),
     ("raise KeyboardInterrupt\n", "interrupted while reading"),
+    ("import os\nos._exit(0)\n", "cfg.py called os._exit(0) while it was read"),
+    ("from os import _exit\n_exit(3)\n", "cfg.py called os._exit(3) while it was read"),
+    ("import os\nos.abort()\n", "cfg.py called os.abort() while it was read"),
+    ("raise BaseException('mine')\n", "cfg.py raised BaseException: mine while it was read"),
+    ("class Stop(BaseException): pass\nraise Stop\n", "cfg.py raised Stop while it was read"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32\n", "base_seed=4294967296 with seeds=1: seeds are 32-bit"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32 - 1\nseeds = 2\n", "base_seed + seeds - 1 must be in [0, 4294967295]"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = -1\n", "base_seed=-1 with seeds=1"),
@@ -144,6 +149,14 @@ def test_bad_config_file(tmp_path, capsys, text, expected):
     out = tmp_path / "out"
     fails([write_config(tmp_path, text), "--out", out], capsys, expected)
     assert not out.exists()
+
+
+def test_a_config_file_that_hard_exits_is_one_line_and_exit_2_in_a_real_process(tmp_path):
+    """os._exit ends a process without unwinding: in its own process (not pytest's), it must still be one line and status 2."""
+    config = write_config(tmp_path, "import os\nos._exit(0)\n")
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", str(config), "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert (done.returncode, done.stderr) == (2, f"error: {config} called os._exit(0) while it was read; a config file only defines config, sweep, seeds, ...\n")
+    assert not (tmp_path / "out").exists()
 
 
 def test_bad_input_without_out_creates_no_default_directory(tmp_path, capsys, monkeypatch):
