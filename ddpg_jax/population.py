@@ -86,6 +86,44 @@ def validate_sweep(config: Config, sweep: Mapping[str, Sequence], mode: str = "g
         raise ConfigError(f"sweep mode 'zip' needs lists of equal length, got lengths {sorted(lengths)}")
 
 
+# Host bytes per member while a population is built and fingerprinted: its seeds and combination indices (int64) and
+# their intermediates, and each sweepable field's float32 column, copied three times (numpy, jax, the checkpoint's digest).
+HOST_BYTES_PER_MEMBER = 3 * 8 + 3 * 4 * len(SWEEPABLE_FIELDS)
+
+
+def population_size(
+    config: Config,
+    sweep: Mapping[str, Sequence] | None = None,
+    seeds: int = 1,
+    base_seed: int = 0,
+    mode: str = "grid",
+    tied: Mapping[str, str] | None = None,
+) -> int:
+    """How many members :func:`make_population` would make, from the counts alone: every check, no array of that size.
+
+    Raises :class:`ConfigError` for a population that cannot be made."""
+    sweep = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in (sweep or {}).items()}
+    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
+        raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
+    if not isinstance(base_seed, (int, np.integer)) or isinstance(base_seed, bool):
+        raise ConfigError(f"base_seed must be an integer, got {base_seed!r}")
+    if base_seed < 0 or base_seed + seeds - 1 > MAX_SEED:  # member_keys makes uint32 seeds: 2**32 would be seed 0 again
+        raise ConfigError(f"base_seed={base_seed} with seeds={seeds}: seeds are 32-bit, so base_seed and "
+                          f"base_seed + seeds - 1 must be in [0, {MAX_SEED}]")
+    validate_sweep(config, sweep, mode)
+    for follower, leader in dict(tied or {}).items():
+        for name in (follower, leader):
+            check_field_name(name)
+            if name not in SWEEPABLE_FIELDS:
+                raise ConfigError(f"cannot tie {name!r}: it is a static field")
+        if follower in sweep:
+            raise ConfigError(f"{follower!r} is tied to {leader!r}, so it cannot be swept itself")
+    size = seeds * (math.prod(len(v) for v in sweep.values()) if mode == "grid" else len(next(iter(sweep.values()), [0])))
+    if size > MAX_MEMBERS:
+        raise ConfigError(f"the population has {size:,} members; at most {MAX_MEMBERS:,} (member ids are int32)")
+    return size
+
+
 def make_population(
     config: Config,
     sweep: Mapping[str, Sequence] | None = None,
@@ -95,27 +133,10 @@ def make_population(
     tied: Mapping[str, str] | None = None,
 ) -> Population:
     """The population of ``sweep`` combinations times ``seeds`` seeds (see module docstring)."""
+    population_size(config, sweep, seeds, base_seed, mode, tied)  # every check, before any array of that size is made
     sweep = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in (sweep or {}).items()}
     tied = dict(tied or {})
-    if not isinstance(seeds, int) or isinstance(seeds, bool) or seeds < 1:
-        raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
-    if not isinstance(base_seed, (int, np.integer)) or isinstance(base_seed, bool):
-        raise ConfigError(f"base_seed must be an integer, got {base_seed!r}")
-    if base_seed < 0 or base_seed + seeds - 1 > MAX_SEED:  # member_keys makes uint32 seeds: 2**32 would be seed 0 again
-        raise ConfigError(f"base_seed={base_seed} with seeds={seeds}: seeds are 32-bit, so base_seed and "
-                          f"base_seed + seeds - 1 must be in [0, {MAX_SEED}]")
-    validate_sweep(config, sweep, mode)
-    for follower, leader in tied.items():
-        for name in (follower, leader):
-            check_field_name(name)
-            if name not in SWEEPABLE_FIELDS:
-                raise ConfigError(f"cannot tie {name!r}: it is a static field")
-        if follower in sweep:
-            raise ConfigError(f"{follower!r} is tied to {leader!r}, so it cannot be swept itself")
     names = tuple(sweep)
-    size = seeds * (math.prod(len(v) for v in sweep.values()) if mode == "grid" else len(next(iter(sweep.values()), [0])))
-    if size > MAX_MEMBERS:  # checked before any array of that size is made
-        raise ConfigError(f"the population has {size:,} members; at most {MAX_MEMBERS:,} (member ids are int32)")
     if not names:
         combos = [{}]
     elif mode == "grid":

@@ -40,7 +40,7 @@ from typing import Any, Mapping, Sequence
 
 from ddpg_jax import checkpoint, driver, loggers, memory, outputs, paths, renamed, sharding
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
-from ddpg_jax.population import Population
+from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
 from ddpg_jax.run_dir import (RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir, record_resume,
                               resumed_elsewhere, run_record, write_record)
@@ -244,6 +244,27 @@ def _population(spec: RunSpec) -> Population:
         return spec.population()
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    except MemoryError:  # the host had less memory than it said (or a limit it did not say)
+        raise UsageError(f"the population's {spec.population_size():,} members do not fit in host memory") from None
+
+
+def _population_size(spec: RunSpec) -> int:
+    """The population's size, checked, from the counts alone: nothing of that size is built before the plans."""
+    try:
+        return spec.population_size()
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def check_host_memory(members: int) -> None:
+    """Refuse a population whose own arrays (seeds, hyperparameters and their copies) would not fit in the host's memory.
+
+    They get half of what is available: on a CPU the other half is the members' training (see :mod:`ddpg_jax.memory`)."""
+    available = memory.host_available_memory()
+    needed = members * HOST_BYTES_PER_MEMBER
+    if available is not None and needed > available // 2:
+        raise UsageError(f"{members:,} members need ~{memory.format_bytes(needed)} of host memory for their seeds and "
+                         f"hyperparameters alone, more than half the {memory.format_bytes(available)} available; use fewer seeds or combinations")
 
 
 def _trainer(config: Config):
@@ -408,16 +429,18 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     if args.config_file is None:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
     spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
-    population = _population(spec)
+    size = _population_size(spec)
     if args.out is not None:  # None: a new default directory, named when it is claimed
         check_out_dir(args.out, args.force)
     else:  # what its name will be like, in a folder that can be written
         paths.check_path(default_run_dir(spec.name), "the run directory", access=paths.WRITE)
     trainer = _trainer(spec.config)
-    try:
-        memory_plan = memory.plan_for_devices(population.size, trainer, args.memory_limit, spec.config.members_per_slice)
+    try:  # planned from the counts: the population's arrays are built only once it fits
+        memory_plan = memory.plan_for_devices(size, trainer, args.memory_limit, spec.config.members_per_slice)
     except memory.DoesNotFit as e:
         raise UsageError(str(e)) from None
+    check_host_memory(size)
+    population = _population(spec)
     if memory_plan.members_per_slice != spec.config.members_per_slice:  # the slices that fit: the run's own from now on
         spec = dataclasses.replace(spec, config=spec.config.replace(members_per_slice=memory_plan.members_per_slice))
         trainer = trainer._replace(config=spec.config)

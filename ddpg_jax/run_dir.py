@@ -42,7 +42,7 @@ from typing import Any, Mapping, Sequence
 
 from ddpg_jax import checkpoint, evaluate, loggers, outputs, paths, render, renamed, sharding
 from ddpg_jax.config import Config
-from ddpg_jax.population import Population, make_population
+from ddpg_jax.population import Population, make_population, population_size
 
 try:
     import fcntl
@@ -83,6 +83,10 @@ class RunSpec:
 
     def population(self) -> Population:
         return make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
+
+    def population_size(self) -> int:
+        """The population's size from the counts alone (every check of :meth:`population`, no array built)."""
+        return population_size(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
 
     @property
     def threshold(self) -> float | None:

@@ -425,6 +425,20 @@ def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_
     assert len(driver.run_fingerprint(plan.spec.config, plan.population, chosen)["seeds"]) == 3  # a digest, not a million seeds
 
 
+def test_a_population_too_large_for_the_host_is_one_line_before_any_array_is_built(tmp_path):
+    """A billion members: planned and refused from the counts alone. In a process whose heap is limited to 3 GiB,
+    building the population first (8 GB of seeds alone) would end in a MemoryError traceback."""
+    limited = ("import resource, sys; resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, 3 << 30)); from ddpg_jax import run; "
+               "sys.exit(run.main(sys.argv[1:]))")
+    out = tmp_path / "out"
+    one_combination = write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config(total_steps=3000, eval_every=1000)\n")
+    done = subprocess.run([sys.executable, "-c", limited, str(one_combination), "--seeds", "1000000000", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.startswith("error: 1,000,000,000 members need ~"), done.stderr
+    assert "of host memory for their seeds and hyperparameters alone" in done.stderr and done.stderr.count("\n") == 1
+    assert not out.exists()
+
+
 def test_set_values_are_typed_by_the_field():
     assert run.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)", "layer_norm=true"]) == {
         "hidden_sizes": (32,), "batch_size": 100, "tau": 0.05, "env": "Swimmer-v5", "layer_norm": True,
