@@ -40,6 +40,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import envs
 from ddpg_jax import checkpoint, evaluate, loggers, outputs, paths, render, renamed, sharding
 from ddpg_jax.config import Config
 from ddpg_jax.population import Population, make_population, population_size
@@ -125,6 +126,14 @@ def read_run_dir(run_dir: str | Path) -> tuple[RunSpec, dict]:
         raise UsageError(f"{str(run_dir)!r} is not a run directory (it has no {CONFIG_FILE})")
     try:
         record = renamed.migrate_record(json.loads(path.read_text()))
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
+    if isinstance(record.get("env_source"), Mapping):  # an environment the user registered: register it here too
+        try:
+            envs.load_source(record["config"]["env"], record["env_source"])
+        except ValueError as e:
+            raise UsageError(f"cannot read {path}: {e}") from None
+    try:
         return RunSpec.from_json(record), record
     except (ValueError, KeyError, TypeError) as e:
         raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
@@ -155,6 +164,7 @@ def run_record(spec: RunSpec, population: Population, config_file: str | Path, m
         "config_file": str(Path(config_file).absolute()),
         "members": member_record(spec, population),
         "memory_plan": dict(memory_plan),
+        **({"env_source": envs.SOURCES[spec.config.env]} if spec.config.env in envs.SOURCES else {}),  # see read_run_dir
         "command": list(command),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "environment": outputs.environment_info(),

@@ -4,7 +4,8 @@ Every environment known by name is one :class:`EnvSpec` in :data:`REGISTRY`: how
 build it, when it counts as solved, the Gymnasium environment it matches (for
 ``python -m ddpg_jax.evaluate``), and how to draw it (for ``python -m ddpg_jax.render``).
 Adding an environment is adding one entry there, or ``envs.register(EnvSpec(...))`` from
-your own code.
+your own code (a module, or a config file): a run records where its environment came from,
+so that ``--resume``, evaluate and render in a new process register it again (:data:`SOURCES`).
 
 An environment with several physics programs (the Swimmer: its closed form compiled by
 XLA, the same as one GPU kernel, or MuJoCo MJX) lists them in ``EnvSpec.physics``;
@@ -19,6 +20,10 @@ pick the fastest correct one for the device it runs on.
 
 from __future__ import annotations
 
+import importlib
+import runpy
+import sys
+from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
 from envs import render
@@ -78,12 +83,59 @@ def renamed_message(name: str) -> str | None:
     return f"env {name!r} is now env={new!r} with physics={physics!r}"
 
 
+SOURCES: dict[str, dict] = {}
+"""Where each environment registered with :func:`register` came from: ``{"module": name}`` or ``{"file": path}``.
+
+A run's ``config.json`` keeps its environment's entry, so that a new process (``--resume``,
+evaluate, render) can register it again with :func:`load_source` before it reads the config."""
+
+
 def register(spec: EnvSpec) -> EnvSpec:
-    """Make ``spec.id`` a name that ``make``, ``Config(env=...)``, evaluate and render know."""
+    """Make ``spec.id`` a name that ``make``, ``Config(env=...)``, evaluate and render know.
+
+    Where the call comes from is kept in :data:`SOURCES`: the module that calls it, or the
+    file that does when it is run by path (a config file, a script). Registering an id
+    again from the same source replaces the entry (a module reloaded, a config file read
+    twice); from anywhere else, or a built-in id, is an error."""
+    source = _caller()
+    if spec.id in REGISTRY and source is not None and SOURCES.get(spec.id) == source:
+        REGISTRY[spec.id] = spec
+        return spec
     if spec.id in REGISTRY or spec.id in RENAMED or spec.id.startswith(("gymnax:", "brax:")):
         raise ValueError(f"environment {spec.id!r} is already registered or names a gymnax/brax environment")
     REGISTRY[spec.id] = spec
+    if source is not None:
+        SOURCES[spec.id] = source
     return spec
+
+
+def _caller() -> dict | None:
+    """The source of :func:`register`'s caller: an importable module by name, else the file it runs from (None: neither)."""
+    caller = sys._getframe(2).f_globals
+    name, file = caller.get("__name__"), caller.get("__file__")
+    if name and not name.startswith("__") and getattr(sys.modules.get(name), "__spec__", None) is not None:
+        return {"module": name}
+    return {"file": str(Path(file).resolve())} if file else None
+
+
+def describe_source(source: dict) -> str:
+    return f"module {source['module']!r}" if "module" in source else f"file {source['file']!r}"
+
+
+def load_source(env_id: str, source: dict) -> None:
+    """Register ``env_id`` in this process by importing the module, or running the file, that registered it; ValueError if it cannot."""
+    if env_id in REGISTRY:
+        return
+    try:
+        if "module" in source:
+            importlib.import_module(source["module"])
+        else:
+            runpy.run_path(source["file"], run_name="__ddpg_jax_config__")
+    except Exception as e:
+        raise ValueError(f"environment {env_id!r} was registered by {describe_source(source)}, which cannot be loaded here "
+                         f"({type(e).__name__}: {e})") from None
+    if env_id not in REGISTRY:
+        raise ValueError(f"environment {env_id!r} was registered by {describe_source(source)}, which no longer registers it")
 
 
 def physics_error(name: str, physics: str) -> str | None:
@@ -136,4 +188,4 @@ def describe_physics(env) -> str | None:
     return describe() if callable(describe) else None
 
 
-__all__ = ["REGISTRY", "RENAMED", "EnvSpec", "MountainCarContinuous", "describe_physics", "make", "register"]
+__all__ = ["REGISTRY", "RENAMED", "SOURCES", "EnvSpec", "MountainCarContinuous", "describe_physics", "make", "register"]

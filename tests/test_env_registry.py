@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium
 import jax
@@ -141,3 +145,56 @@ def test_threshold_and_gymnasium_id_come_from_the_entry(point_registered):
     assert evaluate.gymnasium_id("Point-v0") == "PointGym-v0"
     with pytest.raises(ValueError, match="no Gymnasium reference for 'brax:fast'"):
         evaluate.gymnasium_id("brax:fast")
+
+
+def test_registering_again_from_the_same_source_is_allowed_from_another_is_not(monkeypatch):
+    monkeypatch.setattr(envs, "REGISTRY", dict(envs.REGISTRY))
+    monkeypatch.setattr(envs, "SOURCES", {})
+    envs.register(POINT)
+    assert envs.SOURCES["Point-v0"] == {"module": __name__}
+    envs.register(POINT._replace(fps=20))  # this module again (a reload, a config file read twice): the new entry stands
+    assert envs.REGISTRY["Point-v0"].fps == 20
+    envs.SOURCES["Point-v0"] = {"file": "/elsewhere/cfg.py"}
+    with pytest.raises(ValueError, match="already registered"):
+        envs.register(POINT)
+
+
+TESTS = Path(__file__).resolve().parent
+BY_FILE = """
+import envs
+from point_env import POINT, register_gymnasium
+from ddpg_jax import Config
+
+envs.register(POINT)
+register_gymnasium()
+""" + CONFIG
+BY_MODULE = "import point_env_registered  # registers Point-v0\n" + CONFIG
+
+
+def _cli(*argv, cwd) -> subprocess.CompletedProcess:
+    """A command in a new process, as a user runs it: nothing registered but what the run itself brings back."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS.parent), str(TESTS)])}
+    return subprocess.run([sys.executable, "-m", *argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config_text, source", [(BY_FILE, "file"), (BY_MODULE, "module")], ids=["registered-by-the-config-file", "by-a-module"])
+def test_a_user_registered_environment_resumes_evaluates_and_renders_in_new_processes(tmp_path, config_text, source):
+    (tmp_path / "cfg.py").write_text(config_text)
+    out = tmp_path / "run"
+    stopped = _cli("ddpg_jax.run", "cfg.py", "--out", str(out), "--quiet", "--time-limit", "1e-6", cwd=tmp_path)
+    assert stopped.returncode == 130, stopped.stderr
+    record = json.loads((out / "config.json").read_text())
+    assert record["env_source"] == ({"file": str((tmp_path / "cfg.py").resolve())} if source == "file" else {"module": "point_env_registered"})
+    for argv in (["ddpg_jax.run", "--resume", str(out), "--quiet"], ["ddpg_jax.evaluate", str(out), "--episodes", "1"],
+                 ["ddpg_jax.render", str(out), "--member", "1", "--every", "5"]):
+        done = _cli(*argv, cwd=tmp_path)
+        assert done.returncode == 0 and "error" not in done.stderr, (argv, done.stderr)
+    assert (out / "summary.csv").is_file() and (out / "gymnasium_eval.csv").is_file() and (out / "member_1.gif").is_file()
+
+    record["env_source"] = {"module": "no_such_module_here"}
+    (out / "config.json").write_text(json.dumps(record))
+    done = _cli("ddpg_jax.evaluate", str(out), cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr == (
+        f"error: cannot read {out / 'config.json'}: environment 'Point-v0' was registered by module 'no_such_module_here', "
+        "which cannot be loaded here (ModuleNotFoundError: No module named 'no_such_module_here')\n"), done.stderr
