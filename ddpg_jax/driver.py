@@ -7,9 +7,9 @@ environment steps, and between two calls (never inside one) it
 1. moves the chunk's metrics to the host and keeps the compact records: one row per
    finished training episode, per evaluation episode, per member's chunk losses, and
    per member that diverged (its first non-finite loss or parameters, found in JAX);
-2. every ``checkpoint_every`` chunks, writes the whole ``TrainState`` and those records
-   atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly;
-3. calls ``progress_fn(step, metrics)`` (the Brax contract).
+2. calls ``progress_fn(step, metrics)`` (the Brax contract);
+3. every ``checkpoint_every`` chunks, writes the whole ``TrainState`` and those records
+   atomically (:mod:`ddpg_jax.checkpoint`), so that an interrupted run resumes exactly.
 
 A population larger than ``config.members_per_slice`` runs in *slices* of that many
 members, one after the other. The last slice is padded (its last member repeated) to
@@ -380,15 +380,19 @@ def run_population(
         members, monotonic across slices) and ``metrics`` holds ``env_steps`` (per
         member, in the current slice), ``env_steps_total``, ``agent_steps``,
         ``agent_steps_total``, ``agent_steps_start`` (done before this call: a resume),
-        ``slice``, ``num_slices``, ``members``, ``diverged`` (how many members of the whole
+        ``slice``, ``num_slices``, ``members``, ``chunks_done`` (of the whole run, this one
+        included: 1, 2, ... across slices), ``diverged`` (how many members of the whole
         run had losses or parameters become non-finite so far; ``diverged_members``, which)
         and ``members_total``, the
         slice's ``eval/episode_return``, ``train/episode_return`` (both without diverged
         members), ``train/episodes``,
         ``losses/*`` and ``time/chunk_seconds``, ``time/env_steps_per_second``,
         ``time/agent_steps_per_second``; and ``records``, the chunk's rows of every table
-        (what :mod:`ddpg_jax.loggers` writes). Raising ``KeyboardInterrupt`` from it stops
-        the run like Ctrl-C, after the chunk's checkpoint.
+        (what :mod:`ddpg_jax.loggers` writes). It is called before the chunk's checkpoint
+        (if one is due), so that a checkpointed chunk has always been reported: a run
+        killed in between reports that chunk again when it resumes, never not at all.
+        Raising ``KeyboardInterrupt`` from it stops the run like Ctrl-C, after the chunk's
+        checkpoint.
       checkpoint_dir: where ``checkpoint.npz`` lives. If it already holds a checkpoint
         of this same run (config, seeds, hyperparameters), training continues from it;
         one of another run raises :class:`~ddpg_jax.checkpoint.CheckpointError`.
@@ -487,10 +491,16 @@ class _ChunkLoop:
             self.timings.chunk(seconds, n_real * self.config.eval_every)
             self._advance(state, rows, n_real, chunk_index + 1)
             stop = stop_fn is not None and not self.finished and stop_fn()
+            interrupted = None
+            if progress_fn is not None:  # before the checkpoint: a chunk checkpointed is always reported (and logged) too
+                try:
+                    self._report(progress_fn, rows, slice_index, n_real, chunk_index + 1, seconds)
+                except KeyboardInterrupt as e:  # stops the run after the chunk's checkpoint, as a Ctrl-C there would
+                    interrupted = e
             if stop or self._checkpoint_due(slice_index * self.config.num_chunks + chunk_index + 1):
                 self._checkpoint(n_real)
-            if progress_fn is not None:
-                self._report(progress_fn, rows, slice_index, n_real, chunk_index + 1, seconds)
+            if interrupted is not None:
+                raise interrupted
             if stop:
                 raise KeyboardInterrupt("stop_fn asked to stop")
 
@@ -532,6 +542,7 @@ class _ChunkLoop:
             "agent_steps": agent_steps, "agent_steps_start": self.timings.agent_steps_start,
             "agent_steps_total": self.population.size * config.total_steps,
             "slice": slice_index, "num_slices": len(self.slices), "members": n_real,
+            "chunks_done": slice_index * config.num_chunks + chunks_done,
             "diverged": len(self.diverged), "diverged_members": sorted(self.diverged), "members_total": self.population.size,
             **chunk_summary(rows, self.diverged), "records": rows,
             "time/chunk_seconds": seconds,

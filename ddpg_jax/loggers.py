@@ -20,6 +20,12 @@ environment step per member:
 
 The run's spec (config, sweep, seeds, ...) is the hyperparameters: TensorBoard's
 hparams, whose metric is ``eval/return/mean``, and a ``config`` text; W&B's run config.
+
+Logging is part of the run: ``config.json`` keeps the backends (and the W&B run's id), and
+``--resume`` logs on as the run did. A chunk is logged before it is checkpointed, and a
+resumed run's loggers drop (TensorBoard) or key on (W&B) the steps the interrupted process
+logged past its last checkpoint, so every step is in the logs once, wherever the run was
+stopped or killed (see :class:`TensorBoardLogger`, :class:`WandbLogger`).
 """
 
 from __future__ import annotations
@@ -27,8 +33,11 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import secrets
+import string
+import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -106,45 +115,93 @@ def hyperparameters(spec: Mapping[str, Any]) -> dict[str, float | str | bool]:
 
 
 class TensorBoardLogger:
-    """Event files in ``RUN_DIR/tensorboard`` (tensorboardX: no TensorFlow needed)."""
+    """Event files in ``RUN_DIR/tensorboard`` (tensorboardX: no TensorFlow needed); a run in slices gets ``tensorboard/slice_<k>``
+    per slice, a TensorBoard run of its own (the steps start again with each slice).
 
-    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any]):
-        from tensorboardX import SummaryWriter
-        from tensorboardX.summary import hparams
+    Each writer this process opens marks its first step as a restart (a ``SessionLog.START``
+    event, what tensorboardX's ``purge_step`` writes): TensorBoard's readers then drop what an earlier process of the same
+    run logged at or after that step, the chunks that process trained past its last
+    checkpoint. With chunks logged before they are checkpointed (see
+    :func:`ddpg_jax.driver.run_population`), a resumed run's event files hold each step once."""
 
-        self.writer = SummaryWriter(str(Path(run_dir) / RUN_DIR_ENTRIES["tensorboard"]))
-        for summary in hparams(hyperparameters(spec), {POPULATION_METRIC: float("nan")}):  # its values: the scalars of that tag
-            self.writer.file_writer.add_summary(summary)
-        self.writer.add_text("config", "```json\n" + json.dumps(spec, indent=1) + "\n```")
+    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any], wandb_run_id: str | None = None):
+        self.root, self.spec = Path(run_dir) / RUN_DIR_ENTRIES["tensorboard"], spec
+        self.writer, self.slice = None, None
 
-    def log(self, step: int, scalars: Mapping[str, float]) -> None:
+    def _open(self, slice_index: int, num_slices: int, first_step: int) -> None:
+        # tensorboardX's own event-file writer, without SummaryWriter's queue and thread: SummaryWriter's flush() does
+        # not wait for the queue, so a kill just after it could lose the chunk's last events.
+        from tensorboardX.event_file_writer import EventsWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+        from tensorboardX.summary import hparams, text
+
+        self.close()
+        folder = self.root / f"slice_{slice_index}" if num_slices > 1 else self.root
+        folder.mkdir(parents=True, exist_ok=True)
+        started_before = any(folder.glob("events.out.tfevents.*"))
+        self.writer, self.slice = EventsWriter(str(folder / "events")), slice_index
+        self.writer.write_event(Event(wall_time=time.time(), step=first_step, session_log=SessionLog(status=SessionLog.START)))  # the purge
+        if not started_before:  # the run's header, once per folder (a resume's writer would repeat it)
+            summaries = [*hparams(hyperparameters(self.spec), {POPULATION_METRIC: float("nan")}),  # its values: that tag's scalars
+                         text("config", "```json\n" + json.dumps(self.spec, indent=1) + "\n```")]
+            for summary in summaries:
+                self.writer.write_event(Event(wall_time=time.time(), step=0, summary=summary))
+
+    def log(self, point: "LogPoint", scalars: Mapping[str, float]) -> None:
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        if self.slice != point.slice:
+            self._open(point.slice, point.num_slices, point.step)
         for tag, value in scalars.items():
-            self.writer.add_scalar(tag, value, step)
-        self.writer.flush()
+            self.writer.write_event(Event(wall_time=time.time(), step=point.step, summary=scalar(tag, value)))
+        self.writer.flush()  # written through to the file: a process killed now has logged the whole chunk
 
     def close(self) -> None:
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
 
 
 class WandbLogger:
-    """A W&B run in ``RUN_DIR/wandb``, configured by W&B's own variables (WANDB_PROJECT, WANDB_MODE, ...)."""
+    """A W&B run in ``RUN_DIR/wandb``, configured by W&B's own variables (WANDB_PROJECT, WANDB_MODE, ...).
 
-    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any]):
+    The run's id is the one ``config.json`` keeps (``log.wandb_run_id``), so a resumed run continues the same W&B run
+    (``resume="allow"``). Each chunk is W&B step ``chunks_done`` of the whole run (1, 2, ... across slices), with
+    ``env_steps`` as the charts' x axis: a chunk logged again after a resume (trained past the last checkpoint, then
+    again from it, with the same numbers) is the same W&B step, which W&B keeps once."""
+
+    def __init__(self, run_dir: str | Path, spec: Mapping[str, Any], wandb_run_id: str | None = None):
         import wandb
 
         self.run = wandb.init(project=os.environ.get("WANDB_PROJECT", "ddpg-jax"), name=spec["name"], dir=str(run_dir),
-                              config=dict(spec))
+                              config=dict(spec), id=wandb_run_id, resume="allow")
         self.run.define_metric("env_steps")
         self.run.define_metric("*", step_metric="env_steps")
 
-    def log(self, step: int, scalars: Mapping[str, float]) -> None:
-        self.run.log({"env_steps": step, **scalars})
+    def log(self, point: "LogPoint", scalars: Mapping[str, float]) -> None:
+        self.run.log({"env_steps": point.step, **scalars}, step=point.chunks_done)
 
     def close(self) -> None:
         self.run.finish()
 
 
 LOGGERS = {"tensorboard": TensorBoardLogger, "wandb": WandbLogger}
+
+
+class LogPoint(NamedTuple):
+    """Where a chunk's scalars go: its environment step (the x axis), its slice, and the chunks done in the whole run."""
+
+    step: int
+    slice: int = 0
+    num_slices: int = 1
+    chunks_done: int = 1
+
+
+def new_wandb_run_id() -> str:
+    """An id for a new W&B run (W&B's own form: 8 lowercase letters and digits), kept in config.json to resume it."""
+    alphabet = string.ascii_lowercase + string.digits
+    return "".join(secrets.choice(alphabet) for _ in range(8))
 
 
 class ChunkLogger:
@@ -156,8 +213,9 @@ class ChunkLogger:
     def __call__(self, step: int, metrics: Mapping[str, Any]) -> None:
         # every member that diverged so far, before this run was resumed too
         scalars = chunk_scalars(metrics["records"], self.population, frozenset(metrics.get("diverged_members", ())))
+        point = LogPoint(metrics["env_steps"], metrics.get("slice", 0), metrics.get("num_slices", 1), metrics.get("chunks_done", 1))
         for logger in self.loggers:
-            logger.log(metrics["env_steps"], scalars)
+            logger.log(point, scalars)
         if self.then is not None:
             self.then(step, metrics)
 
@@ -166,5 +224,5 @@ class ChunkLogger:
             logger.close()
 
 
-def make_loggers(names: Sequence[str], run_dir: str | Path, spec: Mapping[str, Any]) -> list:
-    return [LOGGERS[name](run_dir, spec) for name in dict.fromkeys(names)]
+def make_loggers(names: Sequence[str], run_dir: str | Path, spec: Mapping[str, Any], wandb_run_id: str | None = None) -> list:
+    return [LOGGERS[name](run_dir, spec, wandb_run_id) for name in dict.fromkeys(names)]

@@ -50,6 +50,7 @@ EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
 EXIT_INTERRUPTED = 130
 CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold")
+NO_LOG = "none"  # --log none: no live logging (to stop it on --resume)
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -363,9 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
                              "DDPG_JAX_NUM_PROCESSES, DDPG_JAX_PROCESS_ID); every host runs the same command, process 0 writes")
-    parser.add_argument("--log", action="append", default=[], choices=sorted(loggers.BACKENDS),
+    parser.add_argument("--log", action="append", default=[], choices=[*sorted(loggers.BACKENDS), NO_LOG],
                         help="also write each chunk's evaluations and losses to TensorBoard (RUN_DIR/tensorboard) or "
-                             "Weights & Biases (RUN_DIR/wandb; WANDB_PROJECT, WANDB_MODE=offline, ...); repeatable")
+                             "Weights & Biases (RUN_DIR/wandb; WANDB_PROJECT, WANDB_MODE=offline, ...); repeatable. "
+                             "Kept in config.json: --resume logs as the run did, unless given --log (--log none: no more)")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
     return parser
@@ -391,10 +393,26 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
-    for name in args.log:
+    plan = _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
+    plan.record["log"] = log_choice(args.log, plan.record.get("log") if plan.resuming else None)
+    for name in plan.record["log"]["backends"]:
         if (why := loggers.missing_backend(name)) is not None:
             raise UsageError(why)
-    return _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
+    return plan
+
+
+def log_choice(given: Sequence[str], recorded: Mapping | None) -> dict:
+    """config.json's ``log``: the backends this run logs to (``--log``, else on a resume the run's own), and its W&B run's id.
+
+    ``--log none`` stops logging; the W&B id, once drawn, stays with the run (a later ``--log wandb`` continues that run)."""
+    if NO_LOG in given and len(set(given)) > 1:
+        raise UsageError(f"--log {NO_LOG} cannot be combined with --log {', '.join(sorted(set(given) - {NO_LOG}))}")
+    recorded = dict(recorded or {"backends": []})
+    backends = [name for name in dict.fromkeys(given) if name != NO_LOG] if given else list(recorded["backends"])
+    choice = {"backends": backends}
+    if "wandb" in backends or recorded.get("wandb_run_id"):
+        choice["wandb_run_id"] = recorded.get("wandb_run_id") or loggers.new_wandb_run_id()
+    return choice
 
 
 def _prepare_resume(args: argparse.Namespace) -> _Plan:
@@ -468,13 +486,14 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     progress = None if args.quiet or not sharding.is_writer() else ProgressBar()
     _announce(plan, progress)
     stop = StopAtChunkBoundary(args.time_limit, catch_sigterm=not args.distributed)  # hosts could stop at different chunks
-    live = loggers.ChunkLogger([], plan.population, then=progress) if args.log and sharding.is_writer() else None
+    log = plan.record["log"]
+    live = loggers.ChunkLogger([], plan.population, then=progress) if log["backends"] and sharding.is_writer() else None
 
     def started() -> None:  # the checkpoint, if any, is restored and checked: a refused resume writes nothing
         if plan.resuming:
             write_record(plan.run_dir, plan.record)
         if live is not None:
-            live.loggers = loggers.make_loggers(args.log, plan.run_dir, plan.spec.to_json())
+            live.loggers = loggers.make_loggers(log["backends"], plan.run_dir, plan.spec.to_json(), log.get("wandb_run_id"))
 
     try:
         with stop:  # a SIGTERM while the results are written lets them finish
@@ -491,7 +510,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if progress:
             progress.close()  # end the bar's line before the message
         saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
-        print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}", file=sys.stderr)
+        print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}{resume_log_note(log)}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
@@ -500,6 +519,13 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if live is not None:
             live.close()
     return _report(plan, result, markdown, args.quiet)
+
+
+def resume_log_note(log: Mapping) -> str:
+    """What the resume hint adds when the run logs: that the resume logs as it did, and how to stop that."""
+    if not log["backends"]:
+        return ""
+    return f" (it logs to {' and '.join(log['backends'])} again, each step once; add --log {NO_LOG} to stop)"
 
 
 def _announce(plan: _Plan, progress: ProgressBar | None) -> None:

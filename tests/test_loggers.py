@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import glob
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
+import wandb_files
 from ddpg_jax import Config, loggers, make_population, run
 from ddpg_jax.run_dir import foreign_paths
 from ddpg_jax.outputs import bootstrap_mean_ci
@@ -55,7 +62,7 @@ def test_chunk_scalars_leave_diverged_members_out_of_the_combination_means():
     assert scalars["losses/critic_loss/combination_0/mean"] == 1.5
     assert scalars["eval/return/mean"] == 3.0  # the population's: members 0, 1, 3 and 4
     logged = []
-    chunk_logger = loggers.ChunkLogger([type("L", (), {"log": lambda self, step, s: logged.append(s)})()], population)
+    chunk_logger = loggers.ChunkLogger([type("L", (), {"log": lambda self, point, s: logged.append(s)})()], population)
     chunk_logger(600, {"env_steps": 200, "records": records, "diverged_members": [2, 5]})
     assert logged[0]["eval/return/combination_1/mean"] == 4.5
 
@@ -114,26 +121,14 @@ def test_tensorboard_event_files_hold_the_records_and_the_config(logged_run):
 
 
 def test_offline_wandb_run_files_hold_the_records_and_the_config(logged_run):
-    from wandb.proto import wandb_internal_pb2
-    from wandb.sdk.internal import datastore
-
     (path,) = glob.glob(str(logged_run / "wandb" / "offline-run-*" / "run-*.wandb"))
-    store = datastore.DataStore()
-    store.open_for_scan(path)
-    history, config, project = [], {}, None
-    while (data := store.scan_data()) is not None:
-        record = wandb_internal_pb2.Record.FromString(data)
-        kind = record.WhichOneof("record_type")
-        if kind == "history":
-            row = {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in record.history.item}
-            if "env_steps" in row:  # W&B adds rows of its own (system metrics, the run's end)
-                history.append(row)
-        elif kind == "run":
-            config = {item.key: json.loads(item.value_json) for item in record.run.config.update}
-            project = record.run.project
-    assert project == "tests"
+    (run_record,) = wandb_files.run_records(path)
+    config = {item.key: json.loads(item.value_json) for item in run_record.config.update}
+    assert run_record.project == "tests"
+    assert run_record.run_id == json.loads((logged_run / "config.json").read_text())["log"]["wandb_run_id"]  # the id a resume continues
     assert config["name"] == "logged" and config["config"]["tau"] == 0.01 and config["seeds"] == 2
-    assert [row["env_steps"] for row in history] == [200, 400]
+    history = [row for row in wandb_files.history(path) if "env_steps" in row]  # W&B adds rows of its own (system metrics, the end)
+    assert [(row["_step"], row["env_steps"]) for row in history] == [(1, 200), (2, 400)]  # W&B step: the chunk of the run
     got = {(tag, row["env_steps"]): value for row in history for tag, value in row.items() if "/" in tag}
     want = _expected_scalars(logged_run)
     assert want.keys() <= got.keys()
@@ -161,3 +156,132 @@ def test_a_missing_backend_is_one_error_line(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err == "error: --log wandb needs no_such_module_for_this_test: pip install \"ddpg-jax[wandb]\"\n"
     assert not (tmp_path / "run").exists()
+
+
+def test_the_log_choice_is_the_runs_and_a_resume_keeps_it_unless_told():
+    assert run.log_choice(["tensorboard"], None) == {"backends": ["tensorboard"]}
+    first = run.log_choice(["wandb", "tensorboard", "wandb"], None)
+    assert first["backends"] == ["wandb", "tensorboard"] and len(first["wandb_run_id"]) == 8
+    assert run.log_choice([], first) == first  # --resume without --log: as the run did, the same W&B run
+    assert run.log_choice(["none"], first) == {"backends": [], "wandb_run_id": first["wandb_run_id"]}  # stopped; the id stays
+    assert run.log_choice(["wandb"], {"backends": [], "wandb_run_id": first["wandb_run_id"]}) == {**first, "backends": ["wandb"]}
+    assert run.log_choice([], None) == {"backends": []}
+    with pytest.raises(run.UsageError, match="--log none cannot be combined with --log tensorboard"):
+        run.log_choice(["none", "tensorboard"], None)
+
+
+FOUR_CHUNKS = CONFIG.replace("total_steps=400", "total_steps=800")  # 4 members, 4 chunks: steps 200, 400, 600, 800
+STEPS = [200, 400, 600, 800]
+
+
+def _event_steps(folder) -> dict[str, list[int]]:
+    """Each scalar tag's steps as TensorBoard's own reader gives them (what it purged left out)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder))
+    events.Reload()
+    return {tag: [e.step for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]}
+
+
+def _wandb_env(root) -> dict:
+    return {"WANDB_MODE": "offline", "WANDB_SILENT": "true", "WANDB_PROJECT": "tests", "WANDB_CONFIG_DIR": str(root / "wandb-config"),
+            "WANDB_CACHE_DIR": str(root / "wandb-cache"), "WANDB_DATA_DIR": str(root / "wandb-data")}
+
+
+@pytest.mark.slow
+def test_a_resume_continues_the_runs_logging_each_step_once(tmp_path, capsys, monkeypatch):
+    """Ctrl-C after chunk 2 of 4 with --checkpoint-every 3 (no checkpoint yet): the hint keeps --log, the resume (given
+    no --log) logs again, and chunks 1-2, logged twice, are each one step in the event files and in the W&B run."""
+    class CtrlCAfterTwoChunks(run.ProgressBar):
+        calls = 0
+
+        def __call__(self, step, metrics):
+            type(self).calls += 1
+            if self.calls == 2:
+                raise KeyboardInterrupt
+
+    for name, value in _wandb_env(tmp_path).items():
+        monkeypatch.setenv(name, value)
+    (tmp_path / "cfg.py").write_text(FOUR_CHUNKS)
+    out = tmp_path / "run"
+    with monkeypatch.context() as patch:
+        patch.setattr(run, "ProgressBar", CtrlCAfterTwoChunks)
+        argv = [str(tmp_path / "cfg.py"), "--out", str(out), "--log", "tensorboard", "--log", "wandb", "--checkpoint-every", "3"]
+        assert run.main(argv) == 130
+    err = capsys.readouterr().err
+    assert f"continue with: python -m ddpg_jax.run --resume {out} (it logs to tensorboard and wandb again, each step once; add --log none to stop)" in err
+    assert json.loads((out / "config.json").read_text())["log"]["backends"] == ["tensorboard", "wandb"]
+    assert {tag: steps for tag, steps in _event_steps(out / "tensorboard").items()}["eval/return/mean"] == [200, 400]
+
+    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    steps = _event_steps(out / "tensorboard")
+    assert steps and all(s == STEPS for s in steps.values()), steps
+    want = _expected_scalars(out)
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tensorboard"))
+    events.Reload()
+    got = {(tag, e.step): e.value for tag in events.Tags()["scalars"] for e in events.Scalars(tag)}
+    np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-5)
+    assert len(events.Tensors("config/text_summary")) == 1  # the run's header once, not once per process
+
+    files = sorted(glob.glob(str(out / "wandb" / "offline-run-*" / "run-*.wandb")))
+    assert len(files) == 2 and len({r.run_id for f in files for r in wandb_files.run_records(f)}) == 1  # one W&B run, resumed
+    by_step = {}
+    for f in files:
+        for row in wandb_files.history(f):
+            if "env_steps" in row:  # a step logged again is the same row (but for when it was sent): W&B keeps it once
+                row = {k: v for k, v in row.items() if k not in ("_runtime", "_timestamp")}
+                assert by_step.setdefault(row["_step"], row) == row
+    assert sorted(by_step) == [1, 2, 3, 4] and [by_step[k]["env_steps"] for k in (1, 2, 3, 4)] == STEPS
+
+
+# A command line that SIGKILLs itself just before or just after the checkpoint written after chunk KILL_AT of the run.
+KILLED_AT_A_CHECKPOINT = """
+import os, signal, sys
+from ddpg_jax import checkpoint, run
+kill_at, when = int(sys.argv[1]), sys.argv[2]
+save = checkpoint.save_checkpoint
+
+def save_or_die(directory, arrays, meta):
+    if meta["slice"] * meta["num_chunks"] + meta["chunks_done"] == kill_at:
+        if when == "before":
+            os.kill(os.getpid(), signal.SIGKILL)
+        save(directory, arrays, meta)
+        os.kill(os.getpid(), signal.SIGKILL)
+    return save(directory, arrays, meta)
+
+checkpoint.save_checkpoint = save_or_die
+sys.exit(run.main(sys.argv[3:]))
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("members_per_slice, every, kill_at, when", [
+    (0, 1, 2, "before"),  # chunk 2 logged, its checkpoint never written
+    (0, 1, 2, "after"),  # chunk 2 logged and checkpointed, killed before chunk 3
+    (0, 3, 3, "before"),  # chunks 1-3 logged, none checkpointed
+    (2, 1, 6, "before"),  # two slices: chunk 2 of the second logged, not checkpointed
+], ids=["k1-before-checkpoint", "k1-after-checkpoint", "k3-before-checkpoint", "slices-before-checkpoint"])
+def test_killed_anywhere_and_resumed_the_event_files_hold_each_step_once(tmp_path, members_per_slice, every, kill_at, when):
+    (tmp_path / "cfg.py").write_text(FOUR_CHUNKS.replace("eval_episodes=2)", f"eval_episodes=2, members_per_slice={members_per_slice})"))
+    out = tmp_path / "run"
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache")}  # test_cli's
+    killed = subprocess.run([sys.executable, "-c", KILLED_AT_A_CHECKPOINT, str(kill_at), when, str(tmp_path / "cfg.py"), "--out", str(out),
+                             "--quiet", "--log", "tensorboard", "--checkpoint-every", str(every)], capture_output=True, text=True, timeout=600, env=env)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    folders = [out / "tensorboard"] if members_per_slice == 0 else [out / "tensorboard" / f"slice_{k}" for k in (0, 1)]
+    for folder in folders:
+        steps = _event_steps(folder)
+        assert steps and all(s == STEPS for s in steps.values()), (folder, steps)
+    want = {k: v for k, v in _expected_scalars(out).items() if "combination" not in k[0] and k[0] != "eval/return/mean"}  # per member
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    got = {}
+    for folder in folders:
+        events = EventAccumulator(str(folder))
+        events.Reload()
+        got.update({(tag, e.step): e.value for tag in events.Tags()["scalars"] for e in events.Scalars(tag) if "member_" in tag})
+    assert want.keys() == got.keys()
+    np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-5)
