@@ -3,14 +3,16 @@
 Everything the user gives is checked before anything is written: a bad config file,
 an unknown or mistyped field, a value out of range (or not a finite float32), a sweep
 over a static field, a population that cannot fit the device even one member at a
-time, an existing run directory, an ``--out`` that is not a place for a new one or a
-bad ``--resume`` prints one ``error: ...`` line on stderr and exits with status 2,
-leaving no directory behind. The run directory is then claimed atomically and locked
+time, a population whose own arrays would not fit in host memory (both from its
+counts, before anything population-sized is built), an existing run directory, an
+``--out`` that is not a place for a new one (:mod:`ddpg_jax.paths` checks every path
+given) or a bad ``--resume`` prints one ``error: ...`` line on stderr and exits with
+status 2, leaving no directory behind. The run directory is then claimed atomically and locked
 while this process writes it (:mod:`ddpg_jax.run_dir`); the population is sliced to fit
 the device (:mod:`ddpg_jax.memory`). Ctrl-C stops a run at its last checkpoint, SIGTERM
 and ``--time-limit`` at the next chunk boundary with a checkpoint; both exit with
 status 130, and ``--resume RUN_DIR`` continues the run with the same results as an
-uninterrupted one. A run that finishes with diverged members (non-finite losses or
+uninterrupted one, logging (``--log``, kept in ``config.json``) as the run did. A run that finishes with diverged members (non-finite losses or
 parameters) says so in a last warning line and exits with status 3.
 
 This module parses and validates what the user gives, and wires the pieces, each in its

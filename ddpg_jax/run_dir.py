@@ -5,7 +5,8 @@
   member table, the memory plan, the command, versions and devices; a resume adds an
   entry, :func:`record_resume`); ``--resume``, :mod:`ddpg_jax.evaluate` and
   :mod:`ddpg_jax.render` read it back from there with :func:`read_run_dir`, under the
-  current field names if an older version wrote it (:mod:`ddpg_jax.renamed`).
+  current field names if an older version wrote it (:mod:`ddpg_jax.renamed`), after
+  registering again the environment a user registered (``env_source``, see ``envs.SOURCES``).
 * **Claims.** A new run directory is created by one exclusive ``mkdir`` (:func:`claim`):
   of several processes that want the same directory, exactly one gets it. Default names
   (``runs/<name>-<YYYYmmdd-HHMMSS>-<4 hex digits>``) draw another suffix when a name is
