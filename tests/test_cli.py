@@ -280,7 +280,8 @@ def test_force_looks_inside_the_folders_a_run_writes(tmp_path, capsys, foreign):
 
 @pytest.mark.parametrize("foreign", ["config.json.bak", "summary.csv.orig", "eval.csv~", "params.old", "member_1.gif.bak"])
 def test_force_matches_names_whole(tmp_path, capsys, foreign):
-    """A name that only starts like one a run writes is the user's (a pattern matched by prefix would let it through)."""
+    """A name that only starts like one a run writes is the user's: names are matched whole (with ``match`` for
+    ``fullmatch`` in run_dir.foreign_paths, every case here, and of the test above, is let through)."""
     run_dir = fake_run_dir(tmp_path / "run")
     (run_dir / foreign).write_text("a backup")
     before = snapshot(tmp_path)
