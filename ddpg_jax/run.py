@@ -3,14 +3,16 @@
 Everything the user gives is checked before anything is written: a bad config file,
 an unknown or mistyped field, a value out of range (or not a finite float32), a sweep
 over a static field, a population that cannot fit the device even one member at a
-time, an existing run directory, an ``--out`` that is not a place for a new one or a
-bad ``--resume`` prints one ``error: ...`` line on stderr and exits with status 2,
-leaving no directory behind. The run directory is then claimed atomically and locked
+time, a population whose own arrays would not fit in host memory (both from its
+counts, before anything population-sized is built), an existing run directory, an
+``--out`` that is not a place for a new one (:mod:`ddpg_jax.paths` checks every path
+given) or a bad ``--resume`` prints one ``error: ...`` line on stderr and exits with
+status 2, leaving no directory behind. The run directory is then claimed atomically and locked
 while this process writes it (:mod:`ddpg_jax.run_dir`); the population is sliced to fit
 the device (:mod:`ddpg_jax.memory`). Ctrl-C stops a run at its last checkpoint, SIGTERM
 and ``--time-limit`` at the next chunk boundary with a checkpoint; both exit with
 status 130, and ``--resume RUN_DIR`` continues the run with the same results as an
-uninterrupted one. A run that finishes with diverged members (non-finite losses or
+uninterrupted one, logging (``--log``, kept in ``config.json``) as the run did. A run that finishes with diverged members (non-finite losses or
 parameters) says so in a last warning line and exits with status 3.
 
 This module parses and validates what the user gives, and wires the pieces, each in its
@@ -25,6 +27,7 @@ summary, plots, the divergence warning) in :mod:`ddpg_jax.outputs`; live logs in
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import difflib
 import json
@@ -39,10 +42,10 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import envs
-from ddpg_jax import checkpoint, driver, loggers, memory, outputs, renamed, sharding
+from ddpg_jax import checkpoint, driver, loggers, memory, outputs, paths, renamed, sharding
 from ddpg_jax import pbt as pbt_lib
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
-from ddpg_jax.population import Population
+from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
 from ddpg_jax.run_dir import (RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir, record_resume,
                               resumed_elsewhere, run_record, write_record)
@@ -52,6 +55,7 @@ EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
 EXIT_INTERRUPTED = 130
 CONFIG_FILE_NAMES = ("config", "sweep", "seeds", "sweep_mode", "tied", "name", "base_seed", "solve_threshold", "pbt", "schedule")
+NO_LOG = "none"  # --log none: no live logging (to stop it on --resume)
 _NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 
 
@@ -62,7 +66,10 @@ def load_config_file(path: str | Path) -> RunSpec:
     if not path.is_file():
         raise UsageError(f"config file {str(path)!r} {'is a directory' if path.is_dir() else 'does not exist'}")
     try:
-        namespace = runpy.run_path(str(path), run_name="__ddpg_jax_config__")
+        with _hard_exits_raise():
+            namespace = runpy.run_path(str(path), run_name="__ddpg_jax_config__")
+    except _HardExit as e:
+        raise UsageError(f"{path} called os.{e.how}({e.code}) while it was read; a config file only defines config, sweep, seeds, ...") from None
     except SyntaxError as e:
         raise UsageError(f"{path}:{e.lineno}: syntax error: {e.msg}") from None
     except ConfigError as e:
@@ -77,6 +84,8 @@ def load_config_file(path: str | Path) -> RunSpec:
     except Exception as e:
         old = renamed.old_name_in(e)  # Config(members_per_chunk=4): say what it is called now
         raise UsageError(f"{path}: {renamed.message(old)}" if old else f"{path} raised {type(e).__name__}: {e}") from None
+    except BaseException as e:  # e.g. GeneratorExit or a BaseException of its own: still bad input, not a crash
+        raise UsageError(f"{path} raised {type(e).__name__}{f': {e}' if str(e) else ''} while it was read") from None
     _check_config_file_names(path, namespace)
 
     config = namespace.get("config")
@@ -122,6 +131,39 @@ def _schedule(path: Path, value) -> pbt_lib.Schedule | None:
         return pbt_lib.Schedule.from_json(value)
     except ConfigError as e:
         raise UsageError(f"{path}: {e}") from None
+
+
+class _HardExit(BaseException):
+    """``os._exit`` or ``os.abort`` called by a config file, raised instead of ending the process."""
+
+    def __init__(self, how: str, code: Any = ""):
+        super().__init__(how, code)
+        self.how, self.code = how, code
+
+
+@contextlib.contextmanager
+def _hard_exits_raise():
+    """While a config file runs, ``os._exit`` and ``os.abort`` raise :class:`_HardExit` instead of ending the process.
+
+    They end the process without unwinding, so no ``except`` sees them. The other way to
+    catch them, running the file in a child process first, would run its side effects twice
+    and pay a second interpreter's start (jax's import included) on every run; replacing the
+    two functions for the file's run costs nothing and restores them however it ends.
+    (A config file that kills its own process with a signal still can.)
+    """
+    saved = os._exit, os.abort
+
+    def hard_exit(code):
+        raise _HardExit("_exit", code)
+
+    def abort():
+        raise _HardExit("abort")
+
+    os._exit, os.abort = hard_exit, abort
+    try:
+        yield
+    finally:
+        os._exit, os.abort = saved
 
 
 def _name_from_stem(stem: str) -> str:
@@ -227,6 +269,27 @@ def _population(spec: RunSpec) -> Population:
         return spec.population()
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    except MemoryError:  # the host had less memory than it said (or a limit it did not say)
+        raise UsageError(f"the population's {spec.population_size():,} members do not fit in host memory") from None
+
+
+def _population_size(spec: RunSpec) -> int:
+    """The population's size, checked, from the counts alone: nothing of that size is built before the plans."""
+    try:
+        return spec.population_size()
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+
+
+def check_host_memory(members: int) -> None:
+    """Refuse a population whose own arrays (seeds, hyperparameters and their copies) would not fit in the host's memory.
+
+    They get half of what is available: on a CPU the other half is the members' training (see :mod:`ddpg_jax.memory`)."""
+    available = memory.host_available_memory()
+    needed = members * HOST_BYTES_PER_MEMBER
+    if available is not None and needed > available // 2:
+        raise UsageError(f"{members:,} members need ~{memory.format_bytes(needed)} of host memory for their seeds and "
+                         f"hyperparameters alone, more than half the {memory.format_bytes(available)} available; use fewer seeds or combinations")
 
 
 def _trainer(config: Config):
@@ -339,9 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize first (SLURM/MPI detected, or DDPG_JAX_COORDINATOR, "
                              "DDPG_JAX_NUM_PROCESSES, DDPG_JAX_PROCESS_ID); every host runs the same command, process 0 writes")
-    parser.add_argument("--log", action="append", default=[], choices=sorted(loggers.BACKENDS),
+    parser.add_argument("--log", action="append", default=[], choices=[*sorted(loggers.BACKENDS), NO_LOG],
                         help="also write each chunk's evaluations and losses to TensorBoard (RUN_DIR/tensorboard) or "
-                             "Weights & Biases (RUN_DIR/wandb; WANDB_PROJECT, WANDB_MODE=offline, ...); repeatable")
+                             "Weights & Biases (RUN_DIR/wandb; WANDB_PROJECT, WANDB_MODE=offline, ...); repeatable. "
+                             "Kept in config.json: --resume logs as the run did, unless given --log (--log none: no more)")
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not keep compiled programs in ~/.cache/ddpg_jax/xla (JAX_COMPILATION_CACHE_DIR overrides the place)")
     return parser
@@ -367,10 +431,26 @@ def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
-    for name in args.log:
+    plan = _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
+    plan.record["log"] = log_choice(args.log, plan.record.get("log") if plan.resuming else None)
+    for name in plan.record["log"]["backends"]:
         if (why := loggers.missing_backend(name)) is not None:
             raise UsageError(why)
-    return _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
+    return plan
+
+
+def log_choice(given: Sequence[str], recorded: Mapping | None) -> dict:
+    """config.json's ``log``: the backends this run logs to (``--log``, else on a resume the run's own), and its W&B run's id.
+
+    ``--log none`` stops logging; the W&B id, once drawn, stays with the run (a later ``--log wandb`` continues that run)."""
+    if NO_LOG in given and len(set(given)) > 1:
+        raise UsageError(f"--log {NO_LOG} cannot be combined with --log {', '.join(sorted(set(given) - {NO_LOG}))}")
+    recorded = dict(recorded or {"backends": []})
+    backends = [name for name in dict.fromkeys(given) if name != NO_LOG] if given else list(recorded["backends"])
+    choice = {"backends": backends}
+    if "wandb" in backends or recorded.get("wandb_run_id"):
+        choice["wandb_run_id"] = recorded.get("wandb_run_id") or loggers.new_wandb_run_id()
+    return choice
 
 
 def _prepare_resume(args: argparse.Namespace) -> _Plan:
@@ -386,6 +466,7 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     given = [flag for flag, on in conflicting.items() if on]
     if given:
         raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
+    paths.check_path(args.resume, "--resume", directory=True, access=paths.READ | paths.WRITE)
     spec, record = read_run_dir(args.resume)
     if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
         raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
@@ -404,14 +485,18 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     if args.config_file is None:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
     spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
-    population = _population(spec)
+    size = _population_size(spec)
     if args.out is not None:  # None: a new default directory, named when it is claimed
         check_out_dir(args.out, args.force)
+    else:  # what its name will be like, in a folder that can be written
+        paths.check_path(default_run_dir(spec.name), "the run directory", access=paths.WRITE)
     trainer = _trainer(spec.config)
-    try:
-        memory_plan = memory.plan_for_devices(population.size, trainer, args.memory_limit, spec.config.members_per_slice)
+    try:  # planned from the counts: the population's arrays are built only once it fits
+        memory_plan = memory.plan_for_devices(size, trainer, args.memory_limit, spec.config.members_per_slice)
     except memory.DoesNotFit as e:
         raise UsageError(str(e)) from None
+    check_host_memory(size)
+    population = _population(spec)
     if memory_plan.members_per_slice != spec.config.members_per_slice:  # the slices that fit: the run's own from now on
         spec = dataclasses.replace(spec, config=spec.config.replace(members_per_slice=memory_plan.members_per_slice))
         trainer = trainer._replace(config=spec.config)
@@ -442,13 +527,14 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     progress = None if args.quiet or not sharding.is_writer() else ProgressBar()
     _announce(plan, progress)
     stop = StopAtChunkBoundary(args.time_limit, catch_sigterm=not args.distributed)  # hosts could stop at different chunks
-    live = loggers.ChunkLogger([], plan.population, then=progress) if args.log and sharding.is_writer() else None
+    log = plan.record["log"]
+    live = loggers.ChunkLogger([], plan.population, then=progress) if log["backends"] and sharding.is_writer() else None
 
     def started() -> None:  # the checkpoint, if any, is restored and checked: a refused resume writes nothing
         if plan.resuming:
             write_record(plan.run_dir, plan.record)
         if live is not None:
-            live.loggers = loggers.make_loggers(args.log, plan.run_dir, plan.spec.to_json())
+            live.loggers = loggers.make_loggers(log["backends"], plan.run_dir, plan.spec.to_json(), log.get("wandb_run_id"))
 
     try:
         with stop:  # a SIGTERM while the results are written lets them finish
@@ -466,7 +552,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if progress:
             progress.close()  # end the bar's line before the message
         saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
-        print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}", file=sys.stderr)
+        print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}{resume_log_note(log)}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
@@ -475,6 +561,13 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if live is not None:
             live.close()
     return _report(plan, result, markdown, args.quiet)
+
+
+def resume_log_note(log: Mapping) -> str:
+    """What the resume hint adds when the run logs: that the resume logs as it did, and how to stop that."""
+    if not log["backends"]:
+        return ""
+    return f" (it logs to {' and '.join(log['backends'])} again, each step once; add --log {NO_LOG} to stop)"
 
 
 def _announce(plan: _Plan, progress: ProgressBar | None) -> None:
@@ -532,7 +625,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         held = claim_run_dir(plan, args.force)  # the first write: everything before it only reads
     except SystemExit as e:  # --help
         return int(e.code or 0)
-    except UsageError as e:
+    except (UsageError, paths.PathError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     try:

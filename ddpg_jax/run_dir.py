@@ -5,7 +5,8 @@
   member table, the memory plan, the command, versions and devices; a resume adds an
   entry, :func:`record_resume`); ``--resume``, :mod:`ddpg_jax.evaluate` and
   :mod:`ddpg_jax.render` read it back from there with :func:`read_run_dir`, under the
-  current field names if an older version wrote it (:mod:`ddpg_jax.renamed`).
+  current field names if an older version wrote it (:mod:`ddpg_jax.renamed`), after
+  registering again the environment a user registered (``env_source``, see ``envs.SOURCES``).
 * **Claims.** A new run directory is created by one exclusive ``mkdir`` (:func:`claim`):
   of several processes that want the same directory, exactly one gets it. Default names
   (``runs/<name>-<YYYYmmdd-HHMMSS>-<4 hex digits>``) draw another suffix when a name is
@@ -17,8 +18,10 @@
   included), so a lock is never stale, and the file is never deleted (deleting a lock
   file races with the next process that opens it).
 * **What --force may delete.** Only a run directory of this program: a directory with a
-  ``config.json`` whose every entry is one that a run writes (:data:`RUN_ENTRIES`, composed
-  of the names that each writer exports as ``RUN_DIR_PATTERNS``; :func:`check_out_dir`). It never deletes anything else, and ``--out`` is never ``.``,
+  ``config.json`` whose every path, at every depth (inside ``params/``, ``tensorboard/`` and
+  ``wandb/`` too), is one that a run writes (:data:`RUN_PATHS`, composed of the paths that each
+  writer exports as ``RUN_DIR_PATTERNS``, matched whole; :func:`foreign_paths`), and whose
+  folders this process may change. It never deletes anything else, and ``--out`` is never ``.``,
   the current directory or one of its parents, or a symbolic link.
 
 Every refusal is a :class:`RunDirError`, a :class:`UsageError`: one line for the user.
@@ -26,6 +29,7 @@ Every refusal is a :class:`RunDirError`, a :class:`UsageError`: one line for the
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -37,9 +41,10 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ddpg_jax import checkpoint, evaluate, loggers, outputs, pbt, render, renamed, sharding
+import envs
+from ddpg_jax import checkpoint, evaluate, loggers, outputs, paths, pbt, render, renamed, sharding
 from ddpg_jax.config import Config, ConfigError
-from ddpg_jax.population import Population, make_population
+from ddpg_jax.population import Population, make_population, population_size
 
 try:
     import fcntl
@@ -50,12 +55,14 @@ LOCK_FILE = ".lock"
 CONFIG_FILE = "config.json"
 RUN_DIR_PATTERNS = (re.escape(CONFIG_FILE), re.escape(LOCK_FILE))
 
-# What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it, as each
-# writer names it; a directory holding anything else is not deleted by --force.
-RUN_ENTRIES = tuple(re.compile(pattern) for pattern in (
+# What ``python -m ddpg_jax.run`` and the tools that read a run (evaluate, render) write into it, as each writer
+# names it: paths relative to the run directory, matched whole, at every depth. A directory holding anything
+# else is not deleted by --force. Symbolic links are a writer's only where it names them as links (W&B's).
+RUN_PATHS = tuple(re.compile(pattern) for pattern in (
     *RUN_DIR_PATTERNS, *outputs.RUN_DIR_PATTERNS, *checkpoint.RUN_DIR_PATTERNS, *loggers.RUN_DIR_PATTERNS,
     *evaluate.RUN_DIR_PATTERNS, *render.RUN_DIR_PATTERNS,
 ))
+RUN_LINKS = tuple(re.compile(pattern) for pattern in loggers.RUN_DIR_LINKS)
 
 
 # --------------------------------------------------------------------------- the spec
@@ -89,6 +96,10 @@ class RunSpec:
         if self.pbt is not None and self.schedule is not None and set(self.pbt.explore) & set(self.schedule.values):
             raise ConfigError(f"{sorted(set(self.pbt.explore) & set(self.schedule.values))[0]!r} is both explored by pbt and set by the schedule")
         return population
+
+    def population_size(self) -> int:
+        """The population's size from the counts alone (every check of :meth:`population`, no array built)."""
+        return population_size(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
 
     @property
     def threshold(self) -> float | None:
@@ -131,6 +142,14 @@ def read_run_dir(run_dir: str | Path) -> tuple[RunSpec, dict]:
         raise UsageError(f"{str(run_dir)!r} is not a run directory (it has no {CONFIG_FILE})")
     try:
         record = renamed.migrate_record(json.loads(path.read_text()))
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
+    if isinstance(record.get("env_source"), Mapping):  # an environment the user registered: register it here too
+        try:
+            envs.load_source(record["config"]["env"], record["env_source"])
+        except ValueError as e:
+            raise UsageError(f"cannot read {path}: {e}") from None
+    try:
         return RunSpec.from_json(record), record
     except (ValueError, KeyError, TypeError) as e:
         raise UsageError(f"{path} is not a readable run config ({type(e).__name__}: {e})") from None
@@ -161,6 +180,7 @@ def run_record(spec: RunSpec, population: Population, config_file: str | Path, m
         "config_file": str(Path(config_file).absolute()),
         "members": member_record(spec, population),
         "memory_plan": dict(memory_plan),
+        **({"env_source": envs.SOURCES[spec.config.env]} if spec.config.env in envs.SOURCES else {}),  # see read_run_dir
         "command": list(command),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "environment": outputs.environment_info(),
@@ -236,12 +256,33 @@ def lock(directory: str | os.PathLike) -> RunLock:
 
 
 # --------------------------------------------------------------------------- checks (no writes)
-def foreign_entries(directory: Path) -> list[str]:
-    """Entries of ``directory`` that no run writes (symbolic links included), sorted."""
-    return sorted(
-        p.name for p in directory.iterdir()
-        if p.is_symlink() or not any(pattern.fullmatch(p.name) for pattern in RUN_ENTRIES)
-    )
+def foreign_paths(directory: Path) -> list[str]:
+    """Paths under ``directory`` that no run writes (relative, '/'-separated, sorted), at every depth.
+
+    A foreign folder is one path (nothing below it is looked at); a folder of a run's is
+    looked into. A folder that cannot be read or changed raises :class:`RunDirError`:
+    --force could not delete what is in it.
+    """
+    foreign = []
+
+    def walk(folder: Path, prefix: str) -> None:
+        _check_access(directory, folder)
+        for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+            path = prefix + entry.name
+            link = entry.is_symlink()
+            if not any(pattern.fullmatch(path) for pattern in (RUN_LINKS if link else RUN_PATHS)):
+                foreign.append(path)
+            elif not link and entry.is_dir():
+                walk(Path(entry.path), path + "/")
+
+    walk(directory, "")
+    return foreign
+
+
+def _check_access(run_dir: Path, folder: Path) -> None:
+    if not os.access(folder, os.R_OK | os.W_OK | os.X_OK):
+        where = "it" if folder == run_dir else repr(folder.relative_to(run_dir).as_posix())
+        raise RunDirError(f"cannot replace run directory {str(run_dir)!r}: no permission to delete what is in {where}")
 
 
 def is_empty(directory: Path) -> bool:
@@ -256,6 +297,7 @@ def check_out_dir(run_dir: Path, force: bool) -> None:
     replaced with ``force`` if it is a run directory (see the module docstring).
     """
     text = str(run_dir)
+    paths.check_name(run_dir, "--out")  # a name too long or with a control character would fail half-way
     if run_dir.is_symlink():
         raise RunDirError(f"--out {text!r} is a symbolic link (to {os.readlink(run_dir)!r}); give a real directory")
     resolved, cwd = run_dir.resolve(), Path.cwd().resolve()
@@ -278,13 +320,11 @@ def check_out_dir(run_dir: Path, force: bool) -> None:
         raise RunDirError(f"run directory {text!r} already exists; pass --force to replace it, or --resume to continue it")
     if not (run_dir / CONFIG_FILE).is_file():
         raise RunDirError(f"{text!r} is not a run directory; refusing to delete it, even with --force (it has no {CONFIG_FILE})")
-    foreign = foreign_entries(run_dir)
+    foreign = foreign_paths(run_dir)  # and every folder it would delete from can be changed
     if foreign:
         more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
         raise RunDirError(f"{text!r} is not a run directory; refusing to delete it, even with --force "
                           f"(it holds {foreign[0]!r}{more}, which no run writes)")
-    if not os.access(run_dir, os.W_OK | os.X_OK):
-        raise RunDirError(f"cannot replace run directory {text!r}: no permission to write in it")
 
 
 # --------------------------------------------------------------------------- claims (writes)
@@ -301,16 +341,18 @@ def claim(run_dir: Path | None, force: bool = False, name: str = "run", root: Pa
     written it since :func:`check_out_dir`; with ``force`` its entries are then deleted.
     """
     if run_dir is None:
-        _makedirs(root, root)
-        for _ in range(1000):
-            candidate = default_run_dir(name, root)
-            if _mkdir_exclusive(candidate, candidate):
-                return candidate, lock(candidate)
-        raise RunDirError(f"could not find a free run directory name under {str(root)!r}")
+        created = _makedirs(root, root)
+        with _removed_on_failure(created):
+            for _ in range(1000):
+                candidate = default_run_dir(name, root)
+                if _mkdir_exclusive(candidate, candidate):
+                    return candidate, lock(candidate)
+            raise RunDirError(f"could not find a free run directory name under {str(root)!r}")
     check_out_dir(run_dir, force)
-    _makedirs(run_dir.parent, run_dir)
-    if _mkdir_exclusive(run_dir, run_dir):
-        return run_dir, lock(run_dir)
+    created = _makedirs(run_dir.parent, run_dir)
+    with _removed_on_failure(created):
+        if _mkdir_exclusive(run_dir, run_dir):
+            return run_dir, lock(run_dir)
     held = lock(run_dir)  # it exists: take it over first, then look at it
     try:
         check_out_dir(run_dir, force)
@@ -327,10 +369,13 @@ def clear(run_dir: Path) -> None:
     for entry in run_dir.iterdir():
         if entry.name == LOCK_FILE:
             continue
-        if entry.is_dir() and not entry.is_symlink():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()
+        try:
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+        except OSError as e:  # checked before (check_out_dir), so only what changed since, e.g. a read-only filesystem
+            raise RunDirError(f"cannot replace run directory {str(run_dir)!r}: {e.strerror or e} ({e.filename})") from None
 
 
 def _mkdir_exclusive(path: Path, shown: Path) -> bool:
@@ -344,8 +389,33 @@ def _mkdir_exclusive(path: Path, shown: Path) -> bool:
         raise RunDirError(f"cannot create run directory {str(shown)!r}: {e.strerror or e}") from None
 
 
-def _makedirs(path: Path, shown: Path) -> None:
+def _makedirs(path: Path, shown: Path) -> list[Path]:
+    """Create ``path`` and its missing parents; returns those it created, outermost first."""
+    missing = [p for p in (path, *path.parents) if not p.exists()][::-1]
+    created = []
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        for folder in missing:
+            folder.mkdir(exist_ok=True)
+            created.append(folder)
     except OSError as e:
+        _remove_empty(created)
         raise RunDirError(f"cannot create run directory {str(shown)!r}: {e.strerror or e}") from None
+    return created
+
+
+@contextlib.contextmanager
+def _removed_on_failure(created: list[Path]):
+    """Remove the (still empty) folders ``created`` for a claim that fails: a refused run leaves no ``runs/`` behind."""
+    try:
+        yield
+    except BaseException:
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in reversed(folders):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty: another process put something there since
+            pass

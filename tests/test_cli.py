@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -122,6 +123,11 @@ BAD_FILES = [
     ("import sys\nsys.exit(0)\n", "called exit(0) while it was read"),
     ("raise SystemExit('done here')\n", "called exit('done here') while it was read"),
     ("raise KeyboardInterrupt\n", "interrupted while reading"),
+    ("import os\nos._exit(0)\n", "cfg.py called os._exit(0) while it was read"),
+    ("from os import _exit\n_exit(3)\n", "cfg.py called os._exit(3) while it was read"),
+    ("import os\nos.abort()\n", "cfg.py called os.abort() while it was read"),
+    ("raise BaseException('mine')\n", "cfg.py raised BaseException: mine while it was read"),
+    ("class Stop(BaseException): pass\nraise Stop\n", "cfg.py raised Stop while it was read"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32\n", "base_seed=4294967296 with seeds=1: seeds are 32-bit"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = 2**32 - 1\nseeds = 2\n", "base_seed + seeds - 1 must be in [0, 4294967295]"),
     ("from ddpg_jax import Config\nconfig = Config()\nbase_seed = -1\n", "base_seed=-1 with seeds=1"),
@@ -143,6 +149,14 @@ def test_bad_config_file(tmp_path, capsys, text, expected):
     out = tmp_path / "out"
     fails([write_config(tmp_path, text), "--out", out], capsys, expected)
     assert not out.exists()
+
+
+def test_a_config_file_that_hard_exits_is_one_line_and_exit_2_in_a_real_process(tmp_path):
+    """os._exit ends a process without unwinding: in its own process (not pytest's), it must still be one line and status 2."""
+    config = write_config(tmp_path, "import os\nos._exit(0)\n")
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", str(config), "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300)
+    assert (done.returncode, done.stderr) == (2, f"error: {config} called os._exit(0) while it was read; a config file only defines config, sweep, seeds, ...\n")
+    assert not (tmp_path / "out").exists()
 
 
 def test_bad_input_without_out_creates_no_default_directory(tmp_path, capsys, monkeypatch):
@@ -217,6 +231,25 @@ def test_out_never_names_the_current_directory_its_parents_a_link_or_an_unwritab
     assert snapshot(tmp_path) == before and not Path("/proc/ddpg_jax_run").exists()
 
 
+LONG_NAME = "x" * 300  # more than any filesystem's NAME_MAX (255 bytes on Linux)
+
+
+def test_a_path_the_filesystem_cannot_take_is_one_line_and_creates_nothing(tmp_path, capsys, monkeypatch):
+    """Too long a name or path, or a control character: refused before anything is made (no runs/ left behind)."""
+    config = write_config(tmp_path)
+    long_named = write_config(tmp_path, TINY.replace('name = "tiny"', f"name = {LONG_NAME!r}"), "long.py")
+    monkeypatch.chdir(tmp_path)
+    before = snapshot(tmp_path)
+    fails([config, "--out", LONG_NAME], capsys, "is 300 bytes long; this filesystem allows 255")
+    fails([config, "--out", f"runs/{LONG_NAME}/deeper"], capsys, "is 300 bytes long; this filesystem allows 255")
+    fails([config, "--out", "/".join(["d" * 200] * 25)], capsys, "bytes long as an absolute path; this system allows 4095")
+    fails([config, "--out", "runs/one\ntwo"], capsys, "holds the control character '\\n'")
+    fails([long_named], capsys, "the run directory 'runs/xxxx")  # the default name, from the config's name
+    fails(["--resume", LONG_NAME], capsys, "--resume 'xxxx")
+    fails(["--resume", "runs/\x1b[2J"], capsys, "holds the control character '\\x1b'")
+    assert snapshot(tmp_path) == before
+
+
 def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
     config = write_config(tmp_path)
     run_dir = fake_run_dir(tmp_path / "run")
@@ -227,6 +260,68 @@ def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
     fails([config, "--out", run_dir, "--force"], capsys, "(it holds 'my_notes.txt', which no run writes)")
     fails([config, "--out", tmp_path / "project", "--force"], capsys, "(it holds 'config.json', which no run writes)")
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("foreign", ["params/NOTES.txt", "tensorboard/analysis.ipynb", "wandb/offline-run-20260101_000000-abc/mine.txt",
+                                     "tensorboard/slice_0/notes.md", "params/ocdbt.process_0/d/notes"])
+def test_force_looks_inside_the_folders_a_run_writes(tmp_path, capsys, foreign):
+    """A file of the user's inside params/, tensorboard/ or wandb/ makes --force refuse, naming it; nothing is deleted."""
+    run_dir = fake_run_dir(tmp_path / "run")
+    for ours in ("params/_METADATA", "params/ocdbt.process_0/d/0a1b", "tensorboard/events.out.tfevents.1797490518.host",
+                 "wandb/offline-run-20260101_000000-abc/run-abc.wandb"):
+        (run_dir / ours).parent.mkdir(parents=True, exist_ok=True)
+        (run_dir / ours).write_text("a run's")
+    (run_dir / foreign).parent.mkdir(parents=True, exist_ok=True)
+    (run_dir / foreign).write_text("the user's")
+    before = snapshot(tmp_path)
+    fails([write_config(tmp_path), "--out", run_dir, "--force"], capsys, f"(it holds {foreign!r}, which no run writes)")
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("foreign", ["config.json.bak", "summary.csv.orig", "eval.csv~", "params.old", "member_1.gif.bak"])
+def test_force_matches_names_whole(tmp_path, capsys, foreign):
+    """A name that only starts like one a run writes is the user's: names are matched whole (with ``match`` for
+    ``fullmatch`` in run_dir.foreign_paths, every case here, and of the test above, is let through)."""
+    run_dir = fake_run_dir(tmp_path / "run")
+    (run_dir / foreign).write_text("a backup")
+    before = snapshot(tmp_path)
+    fails([write_config(tmp_path), "--out", run_dir, "--force"], capsys, f"(it holds {foreign!r}, which no run writes)")
+    assert snapshot(tmp_path) == before
+
+
+# The command line in a process that, when it is root's, becomes nobody once its modules are imported (permissions do
+# not bind root; and nobody may not read the interpreter's own files under /root, so it could not start as nobody).
+AS_NOBODY = ("import os, sys; from ddpg_jax import run\n"
+             "if os.geteuid() == 0:\n    os.setgid(65534); os.setuid(65534)\n"
+             "sys.exit(run.main(sys.argv[1:]))")
+
+
+def test_force_on_a_folder_it_may_not_change_is_one_line_and_deletes_nothing():
+    """A read-only params/: --force cannot delete what is in it, so it deletes nothing and says so in one line."""
+    root = Path(tempfile.mkdtemp(prefix="ddpg_jax_readonly_"))  # not under pytest's tmp_path, which only root may enter
+    try:
+        root.chmod(0o777)
+        config = write_config(root)
+        run_dir = fake_run_dir(root / "run")
+        (run_dir / "params").mkdir()
+        (run_dir / "params" / "_METADATA").write_text("{}")
+        for p in [run_dir, *run_dir.rglob("*")]:
+            if p.is_dir():
+                p.chmod(0o777)
+            else:
+                p.chmod(0o666)
+        if os.geteuid() == 0:
+            os.chown(run_dir, 65534, -1)  # the run is nobody's, its params/ root's and read-only to nobody
+        (run_dir / "params").chmod(0o555)
+        before = snapshot(root)
+        done = subprocess.run([sys.executable, "-c", AS_NOBODY, str(config), "--out", str(run_dir), "--force"], cwd=root,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2, done.stderr
+        assert done.stderr == f"error: cannot replace run directory {str(run_dir)!r}: no permission to delete what is in 'params'\n"
+        assert snapshot(root) == before
+    finally:
+        subprocess.run(["chmod", "-R", "u+rwx", str(root)], check=True)
+        shutil.rmtree(root)
 
 
 def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path, capsys):
@@ -329,6 +424,20 @@ def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_
     assert "1,000,000 members do not fit in" in plan.notes[0] and f"slices of {chosen:,}" in plan.notes[0]
     assert not out.exists()
     assert len(driver.run_fingerprint(plan.spec.config, plan.population, chosen)["seeds"]) == 3  # a digest, not a million seeds
+
+
+def test_a_population_too_large_for_the_host_is_one_line_before_any_array_is_built(tmp_path):
+    """A billion members: planned and refused from the counts alone. In a process whose heap is limited to 3 GiB,
+    building the population first (8 GB of seeds alone) would end in a MemoryError traceback."""
+    limited = ("import resource, sys; resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, 3 << 30)); from ddpg_jax import run; "
+               "sys.exit(run.main(sys.argv[1:]))")
+    out = tmp_path / "out"
+    one_combination = write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config(total_steps=3000, eval_every=1000)\n")
+    done = subprocess.run([sys.executable, "-c", limited, str(one_combination), "--seeds", "1000000000", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.startswith("error: 1,000,000,000 members need ~"), done.stderr
+    assert "of host memory for their seeds and hyperparameters alone" in done.stderr and done.stderr.count("\n") == 1
+    assert not out.exists()
 
 
 def test_set_values_are_typed_by_the_field():
