@@ -127,7 +127,7 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     the end of training) or ``"best"`` (each member's actor at its best in-JAX evaluation;
     chosen on the JAX environment, then measured here on fresh Gymnasium episodes)."""
     from ddpg_jax import outputs
-    from ddpg_jax.run_dir import read_run_dir
+    from ddpg_jax.run_spec import read_run_dir
     from ddpg_jax.train import make_train
 
     spec, _ = read_run_dir(run_dir)
@@ -195,7 +195,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from ddpg_jax import paths
     from ddpg_jax.checkpoint import CheckpointError
-    from ddpg_jax.run_dir import UsageError, read_run_dir
+    from ddpg_jax.run_spec import UsageError, read_run_dir
 
     try:
         if args.episodes < 1:

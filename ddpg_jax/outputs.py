@@ -531,7 +531,7 @@ def plot_pbt(hp: pd.DataFrame, finals: pd.Series, fields: Sequence[str], path: s
 def write_finished_run(run_dir: str | Path, spec, population: Population, result) -> str:
     """Every file a finished run leaves (:func:`write_results`, params, timings), then drop its checkpoint; returns the summary's Markdown.
 
-    ``spec`` is the run's :class:`~ddpg_jax.run_dir.RunSpec`. The checkpoint goes last, once
+    ``spec`` is the run's :class:`~ddpg_jax.run_spec.RunSpec`. The checkpoint goes last, once
     every result is written, so that an interrupted write can still be resumed."""
     config = spec.config
     title = f"{spec.name}: {config.env}"

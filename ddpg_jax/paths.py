@@ -3,7 +3,7 @@ directories and ``--out`` files of :mod:`ddpg_jax.evaluate` and :mod:`ddpg_jax.r
 
 The filesystem would refuse some paths half-way, after a parent directory was made (an empty
 ``runs/`` left behind) or with a traceback. :func:`check_path` refuses them first, each with a
-:class:`~ddpg_jax.run_dir.UsageError` (one ``error:`` line):
+:class:`~ddpg_jax.run_spec.UsageError` (one ``error:`` line):
 
 * **length**: each component against the filesystem's ``NAME_MAX`` and the whole path against
   its ``PATH_MAX``, both asked of the nearest folder that exists (``os.pathconf``), in bytes;
@@ -23,7 +23,7 @@ _SHOWN = 60  # characters of a long name shown in a message
 
 
 class PathError(ValueError):
-    """A path that cannot be used as asked (a :class:`~ddpg_jax.run_dir.UsageError` where the command line raises it)."""
+    """A path that cannot be used as asked (a :class:`~ddpg_jax.run_spec.UsageError` where the command line raises it)."""
 
 
 def shown(text: str) -> str:

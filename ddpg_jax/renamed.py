@@ -13,6 +13,8 @@ from __future__ import annotations
 import re
 from typing import Any, Mapping
 
+import envs
+
 RENAMED_FIELDS = {"members_per_chunk": "members_per_slice"}  # old name -> new name ("chunk" is eval_every steps)
 
 
@@ -35,8 +37,14 @@ def old_name_in(error: BaseException) -> str | None:
 
 
 def migrate_config(config: Mapping[str, Any]) -> dict:
-    """A config dict (``Config.to_dict()``) written by an older version, with every field under its current name."""
-    return {RENAMED_FIELDS.get(name, name): value for name, value in config.items()}
+    """A config dict (``Config.to_dict()``) written by an older version, with every field under its current name.
+
+    An environment id that became an id and a physics program (``mjx:Swimmer-v5``,
+    ``envs.RENAMED``) is read as the two."""
+    migrated = {RENAMED_FIELDS.get(name, name): value for name, value in config.items()}
+    if migrated.get("env") in envs.RENAMED:
+        migrated["env"], migrated["physics"] = envs.RENAMED[migrated["env"]]
+    return migrated
 
 
 def migrate_record(record: Mapping[str, Any]) -> dict:

@@ -117,7 +117,7 @@ def render_member(run_dir, member: int, out=None, steps: int = 1000, seed: int =
 
     ``actor``: ``"final"`` or ``"best"`` (the actor of the member's best in-JAX evaluation)."""
     from ddpg_jax.evaluate import load_actor
-    from ddpg_jax.run_dir import read_run_dir
+    from ddpg_jax.run_spec import read_run_dir
     from ddpg_jax.train import make_train
 
     spec, _ = read_run_dir(run_dir)
@@ -151,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     use_gl_backend()
     from ddpg_jax import paths
-    from ddpg_jax.run_dir import UsageError
+    from ddpg_jax.run_spec import UsageError
 
     try:
         run_dir = paths.check_path(args.run_dir, "run directory", directory=True, must_exist=True, access=paths.READ)

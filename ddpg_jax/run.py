@@ -47,8 +47,8 @@ from ddpg_jax import pbt as pbt_lib
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, check_field_name, field_doc
 from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
-from ddpg_jax.run_dir import (RunLock, RunSpec, UsageError, check_out_dir, claim, default_run_dir, lock, read_run_dir, record_resume,
-                              resumed_elsewhere, run_record, write_record)
+from ddpg_jax.run_dir import RunLock, check_out_dir, claim, default_run_dir, lock
+from ddpg_jax.run_spec import RunSpec, UsageError, read_run_dir, record_resume, resumed_elsewhere, run_record, write_record
 from ddpg_jax.stopping import StopAtChunkBoundary
 
 EXIT_USAGE = 2

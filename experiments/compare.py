@@ -39,7 +39,7 @@ def curves(run_dir: Path, q: bool = False):
     if isinstance(record["members"], list):
         members = pd.DataFrame(record["members"]).set_index("member")
     else:  # a huge population's config.json gives the rule, not the table
-        from ddpg_jax.run_dir import read_run_dir
+        from ddpg_jax.run_spec import read_run_dir
 
         members = outputs.member_frame(read_run_dir(run_dir)[0].population()).set_index("member")
     swept = [c for c in members.columns if c not in ("combination", "seed")]

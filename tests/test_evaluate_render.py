@@ -12,7 +12,7 @@ import pytest
 from ddpg_jax import evaluate, render
 from ddpg_jax.checkpoint import load_params
 from ddpg_jax.run import main as run_main
-from ddpg_jax.run_dir import read_run_dir
+from ddpg_jax.run_spec import read_run_dir
 from ddpg_jax.train import make_train
 
 CONFIG = """

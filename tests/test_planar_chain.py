@@ -647,3 +647,14 @@ def test_the_trainer_runs_on_the_kernel():
             returns[physics] = run_population(config, make_population(config, seeds=2), trainer=trainer).evaluations["return"]
     assert np.all(returns["closed_form"] != 0)
     np.testing.assert_allclose(returns["kernel"], returns["closed_form"], rtol=1e-3, atol=1e-3)
+
+
+def test_a_run_recorded_under_an_old_env_id_is_read_with_its_physics():
+    """config.json of a run made with ``env="mjx:Swimmer-v5"`` (an earlier version) resumes and evaluates as Swimmer-v5 on MJX."""
+    from ddpg_jax import Config, renamed
+
+    old = {**Config().to_dict(), "env": "mjx:Swimmer-v5"}
+    del old["physics"]  # that version had no such field
+    migrated = renamed.migrate_config(old)
+    assert (migrated["env"], migrated["physics"]) == ("Swimmer-v5", "mjx")
+    assert Config(**{**migrated, "hidden_sizes": tuple(migrated["hidden_sizes"])}).physics == "mjx"
