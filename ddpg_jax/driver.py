@@ -537,7 +537,7 @@ class _HyperparameterControl:
     def between_chunks(self, step: int, state, live, sub: Population, members: np.ndarray, n_real: int, slice_index: int,
                        fitness: Callable[[], np.ndarray]):
         """``(state, live, hparams, rows)`` after the change due at ``step``, or None if nothing changes."""
-        change = pbt_lib.change_at(step, live, members[:n_real], slice_index, self.pbt, self.schedule, fitness)
+        change = pbt_lib.change_at(step, live, members[:n_real], slice_index, self.pbt, self.schedule, fitness, int(sub.seeds[0]))
         if change is None:
             return None
         replaced = change.parent != np.arange(n_real)

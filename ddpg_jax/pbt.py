@@ -75,7 +75,7 @@ class PBT:
     fraction: float = 0.25  # of the members replaced at each exploit step (the bottom), by copies of the top as many
     fitness_window: int = 1  # a member's fitness: its mean in-JAX evaluation return over its last this many evaluations
     copy_buffer: bool = True  # a replaced member takes its parent's replay buffer (False: keeps its own)
-    seed: int = 0  # of the exploit/explore decisions (the members' own seeds are the population's)
+    seed: int = 0  # of the exploit/explore decisions, with the slice's first member's seed (so another base_seed is another run)
 
     def to_json(self) -> dict:
         """The block as JSON types (what config.json and a checkpoint's fingerprint hold: lists, not tuples)."""
@@ -336,20 +336,22 @@ class Change(NamedTuple):
 
 
 def change_at(step: int, live: Mapping[str, np.ndarray], members: np.ndarray, slice_index: int, pbt: PBT | None,
-              schedule: Schedule | None, member_fitness) -> Change | None:
+              schedule: Schedule | None, member_fitness, first_seed: int = 0) -> Change | None:
     """The change after the chunk that ends at ``step`` (environment steps per member), or None.
 
     ``live`` holds the slice's hyperparameters now, ``members`` the population ids of its
     real members, ``member_fitness()`` their fitness (asked only at an exploit step). The
-    decisions draw from ``numpy.random.default_rng([pbt.seed, slice_index, step])``: a
-    resumed run redraws them exactly, with no generator state to keep."""
+    decisions draw from ``numpy.random.default_rng([pbt.seed, first_seed, slice_index,
+    step])``, ``first_seed`` the seed of the slice's first member: a resumed run redraws
+    them exactly, with no generator state to keep, and a run with other seeds (another
+    ``base_seed``) is an independent PBT run."""
     hparams = {f: np.asarray(v, np.float32).copy() for f, v in live.items()}
     for name, value in (schedule.at(step) if schedule is not None else {}).items():
         hparams[name][:] = np.float32(value)
     parent, pbt_rows = np.arange(len(members)), {}
     if pbt is not None and step % pbt.interval == 0:
         score = np.asarray(member_fitness(), np.float64)
-        decision = exploit_and_explore(np.random.default_rng([pbt.seed, slice_index, step]), score, hparams, pbt)
+        decision = exploit_and_explore(np.random.default_rng([pbt.seed, first_seed, slice_index, step]), score, hparams, pbt)
         parent, hparams = decision.parent, decision.hparams
         pbt_rows = exploit_rows(step, members, decision, live, pbt)
     changed = np.zeros(len(members), bool)

@@ -237,7 +237,7 @@ def parse_assignments(assignments: Sequence[str]) -> dict[str, Any]:
     return changes
 
 
-def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None) -> RunSpec:
+def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None, base_seed: int | None = None) -> RunSpec:
     swept = sorted(set(changes) & set(spec.sweep))
     if swept:
         raise UsageError(f"--set {swept[0]} has no effect: the sweep sets {swept[0]} (edit the sweep instead)")
@@ -247,7 +247,8 @@ def apply_overrides(spec: RunSpec, changes: Mapping[str, Any], seeds: int | None
         raise UsageError(f"invalid config: {e}") from None
     if config.eval_episodes == 0:  # allowed in Config for benchmarks; a run's summary is built from evaluations
         raise UsageError("eval_episodes=0 skips evaluation, which a run's summary and plots need; use eval_episodes >= 1")
-    return dataclasses.replace(spec, config=config, seeds=spec.seeds if seeds is None else seeds)
+    return dataclasses.replace(spec, config=config, seeds=spec.seeds if seeds is None else seeds,
+                               base_seed=spec.base_seed if base_seed is None else base_seed)
 
 
 # --------------------------------------------------------------------------- run directories
@@ -389,6 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", dest="assignments", action="append", default=[], metavar="FIELD=VALUE",
                         help="override a config field, typed by the field: --set batch_size=64 --set hidden_sizes=64,64 (repeatable)")
     parser.add_argument("--seeds", type=int, metavar="N", help="seeds per combination (overrides the file's `seeds`)")
+    parser.add_argument("--base-seed", type=int, metavar="N", help="the first seed (overrides the file's `base_seed`): another N is an independent run")
     parser.add_argument("--out", type=_out_dir, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>-<suffix>)")
     parser.add_argument("--force", action="store_true", help="replace an existing run directory (only one of run files, never the current directory or a parent)")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
@@ -459,6 +461,7 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
         "a config file": args.config_file is not None,
         "--set": bool(args.assignments),
         "--seeds": args.seeds is not None,
+        "--base-seed": args.base_seed is not None,
         "--out": args.out is not None,
         "--force": args.force,
         "--memory-limit": args.memory_limit is not None,
@@ -484,7 +487,7 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     """A config file, its overrides, and the slices that fit the device."""
     if args.config_file is None:
         raise UsageError("give a config file, or --resume RUN_DIR (see --help)")
-    spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds)
+    spec = apply_overrides(load_config_file(args.config_file), parse_assignments(args.assignments), args.seeds, args.base_seed)
     size = _population_size(spec)
     if args.out is not None:  # None: a new default directory, named when it is claimed
         check_out_dir(args.out, args.force)

@@ -141,3 +141,54 @@ def test_initialize_distributed_reads_the_environment_and_arguments_win(monkeypa
         {"coordinator_address": "10.0.0.9:99", "num_processes": 2, "process_id": 0},
         {"coordinator_address": None, "num_processes": None, "process_id": None},
     ]
+
+
+PBT_SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jax, jax.numpy as jnp, numpy as np
+    from ddpg_jax import PBT, Config, Perturb, make_population, make_train, member_keys
+    from ddpg_jax.driver import run_population
+    from ddpg_jax.pbt import copy_members
+    from ddpg_jax.sharding import make_mesh, pad_members, padded_size, shard_trainer
+
+    cfg = Config(total_steps=600, eval_every=100, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=2)  # 6 members: padded to 8 on 4 devices
+
+    # The copy itself, on a sharded state: members 1 and 6 take 4's and 0's state (other devices' members).
+    mesh = make_mesh()
+    n = padded_size(pop.size, mesh)
+    sharded = shard_trainer(make_train(cfg), mesh)
+    hp = pad_members(pop.hparams, n)
+    state, _ = sharded.chunk(sharded.init(pad_members(member_keys(pop.seeds), n), hp), hp)
+    before = jax.tree.map(np.asarray, state.members)
+    child, parent = jnp.array([1, 6], jnp.int32), jnp.array([4, 0], jnp.int32)
+    after = jax.jit(copy_members, static_argnums=3)(state.members, child, parent, True, jnp.int32(100))
+    same = all(np.array_equal(np.asarray(a)[c], b[p]) for name in ("agent", "buffer", "noise", "obs")
+               for a, b in zip(jax.tree.leaves(getattr(after, name)), jax.tree.leaves(getattr(before, name))) for c, p in ((1, 4), (6, 0)))
+    kept = all(np.array_equal(np.asarray(a)[k], b[k]) for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(before))
+               for k in (0, 2, 3, 4, 5, 7))
+    devices = len({d for leaf in jax.tree.leaves(after) for d in leaf.devices()})
+
+    # And a whole PBT run over the 4 devices.
+    pbt = PBT(interval=200, fraction=0.34, explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Perturb(1e-5, 1e-2)})
+    result = run_population(cfg, pop, pbt=pbt)
+    print(json.dumps({"devices": jax.device_count(), "copied": bool(same), "kept": bool(kept), "devices_after": devices,
+                      "pbt_steps": np.asarray(result.pbt["step"]).tolist(),
+                      "finite": bool(np.all(np.isfinite(result.evaluations["return"])))}))
+    """
+)
+
+
+@pytest.mark.slow
+def test_pbt_copies_members_across_devices():
+    """On a population sharded over 4 devices, a copy moves a member's whole state from another device's member and
+    leaves every other member as it was, the state still spread over the 4; a PBT run there makes its copies."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", PBT_SCRIPT], env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["devices"] == 4 and result["devices_after"] == 4
+    assert result["copied"] and result["kept"]
+    assert result["pbt_steps"] == [200, 200, 400, 400] and result["finite"]
