@@ -60,6 +60,24 @@ def test_divergence_is_found_per_member_from_losses_and_final_parameters():
     assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update]  # member 1's NaN actor makes NaN losses
 
 
+def test_ddpg_divergence_is_seen_in_the_actor_loss_alone():
+    """A member whose actor alone goes non-finite is reported from its first bad update, where only the actor loss
+    tells: its actions are random (so the buffer stays finite) and its target actor is still finite, so that update's
+    critic loss is finite; the critic loss turns NaN only an update later, through the target actor."""
+    cfg = TINY.replace(learning_starts=600, random_steps=10_000)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0]}, seeds=1)
+    state = trainer.init(member_keys(pop.seeds), pop.hparams)
+    actor = jax.tree.map(lambda x: x, state.members.agent.actor)
+    actor["params"]["MLP_0"]["Dense_0"]["kernel"] = actor["params"]["MLP_0"]["Dense_0"]["kernel"].at[1, 0, 0].set(jnp.nan)
+    state = state._replace(members=state.members._replace(agent=state.members.agent._replace(actor=actor)))
+    state, _ = trainer.chunk(state, pop.hparams)  # no update yet
+    state, m1 = trainer.chunk(state, pop.hparams)
+    first_update = cfg.learning_starts - 1
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update]
+    assert np.isfinite(np.asarray(m1.losses.critic_loss)[0])
+
+
 def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     """TD3 (one update per step, policy_delay 2): the actor loss between two actor updates is a NaN placeholder.
 
