@@ -103,6 +103,22 @@ part_report() {  # the report's Swimmer figures at full size and swimmer_best ov
     tar -czf "$out/report.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude './fig*/params' . && ls -la "$out/report.tar.gz"
 }
 
+part_report_chain() {  # the report at full size over several commands: each trains until its limit, the next resumes
+    # Runs live in /tmp/report, which a warm machine keeps between commands. The finished ones also come back in
+    # $OUT/report_done.tar.gz (tables, summaries, figures, Gymnasium evaluations; no checkpoints or params): carry
+    # them in .report_done/ to a fresh machine, and run_all skips them there (a run with summary.csv is done),
+    # so a lost machine costs only the unfinished runs' progress.
+    local dir=/tmp/report
+    mkdir -p "$dir"
+    for done in .report_done/*.tar.gz; do [ -f "$done" ] && tar -xzf "$done" -C "$dir"; done
+    run report_chain "${CHAIN_S:-540}" python3 experiments/run_all.py --out "$dir" --parallel "${PARALLEL:-4}" \
+        --time-limit "${RUN_LIMIT_S:-420}" --only "${ONLY:-table1_fig9,fig7_ou,fig7_epsilon,fig8_theta,fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky}"
+    local finished=()
+    for run_dir in "$dir"/*/; do [ -f "$run_dir/summary.csv" ] && finished+=("$(basename "$run_dir")"); done
+    [ ${#finished[@]} -gt 0 ] && tar -czf "$out/report_done.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params "${finished[@]}"
+    ls -la "$out" | tail -n +2
+}
+
 if [ "${1:-}" = "--" ]; then
     shift
     i=0

@@ -118,3 +118,22 @@ def test_unknown_experiment_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         run_all.main(["--out", str(tmp_path), "--only", "fig99"])
     assert e.value.code == 2 and "unknown experiment 'fig99'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_chain_of_time_limited_calls_gives_the_unbroken_runs_tables(tmp_path, monkeypatch):
+    """What a GPU session chains across its commands (benchmarks/gpu_session.sh report_chain): each call of run_all
+    stops its runs at a time limit, with a checkpoint, and the next call resumes them; the tables are the unbroken run's."""
+    (tmp_path / "tiny.py").write_text(TINY)
+    monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), [])})
+    monkeypatch.setattr(run_all, "COMPARISONS", {})
+    assert run_all.main(["--out", str(tmp_path / "whole"), "--episodes", "1"]) == 0
+    chained, calls = tmp_path / "chained", 0
+    while run_all.status(chained / "a") != "done":
+        run_all.main(["--out", str(chained), "--episodes", "1", "--time-limit", "0.001"])  # stops after each chunk
+        calls += 1
+        assert calls <= 3
+    assert calls == 2  # the first call stopped after its first chunk of two, the second finished it
+    for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "gymnasium_eval.csv"):
+        assert (chained / "a" / name).read_text() == (tmp_path / "whole" / "a" / name).read_text(), name
+    assert json.loads((chained / "a" / "timings.json").read_text())["run"]["calls"] == 2
