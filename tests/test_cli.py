@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, driver, memory, outputs, progress, run
+from ddpg_jax import checkpoint, config_file, driver, memory, outputs, progress, run
 from ddpg_jax.config import FIELDS
 from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
@@ -202,7 +202,7 @@ def snapshot(directory: Path) -> dict:
 def fake_run_dir(directory: Path, checkpointed: bool = False) -> Path:
     """A run directory as the CLI leaves one, without training: config.json (and a checkpoint's meta)."""
     directory.mkdir(parents=True)
-    spec = run.apply_overrides(run.load_config_file(write_config(directory.parent)), {}, None)
+    spec = config_file.apply_overrides(config_file.load_config_file(write_config(directory.parent)), {}, None)
     checkpoint.write_json_atomic(directory / "config.json", {**spec.to_json(), "environment": outputs.environment_info()})
     (directory / "summary.csv").write_text("a finished run's summary")
     if checkpointed:
@@ -405,9 +405,9 @@ def test_bad_resume(tmp_path, capsys):
 
 
 def test_a_config_file_named_with_spaces_or_unicode_names_its_run_portably(tmp_path):
-    assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "my sweep \u00e9.py")).name == "my_sweep__"
-    assert run.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "\u00e9t\u00e9.py")).name == "t_"
-    assert run.load_config_file(write_config(tmp_path, TINY, "any name.py")).name == "tiny"  # an explicit name is kept
+    assert config_file.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "my sweep \u00e9.py")).name == "my_sweep__"
+    assert config_file.load_config_file(write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config()\n", "\u00e9t\u00e9.py")).name == "t_"
+    assert config_file.load_config_file(write_config(tmp_path, TINY, "any name.py")).name == "tiny"  # an explicit name is kept
 
 
 def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_compactly(tmp_path, capsys):
@@ -441,7 +441,7 @@ def test_a_population_too_large_for_the_host_is_one_line_before_any_array_is_bui
 
 
 def test_set_values_are_typed_by_the_field():
-    assert run.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)", "layer_norm=true"]) == {
+    assert config_file.parse_assignments(["hidden_sizes=64,64", "batch_size=1e2", "tau=0.05", "env=Swimmer-v5", "hidden_sizes=(32,)", "layer_norm=true"]) == {
         "hidden_sizes": (32,), "batch_size": 100, "tau": 0.05, "env": "Swimmer-v5", "layer_norm": True,
     }
 
@@ -541,7 +541,7 @@ def test_a_population_larger_than_the_device_is_sliced_automatically(tmp_path, c
     """Room for 3.5 members (--memory-limit): TINY's 8 with members_per_slice=0 ("as many as fit") run in
     slices of 3, exactly as finished_run's explicit members_per_slice=3, and resume like any run."""
     config = write_config(tmp_path)
-    room = int(3.5 * memory.member_estimate(make_train(run.load_config_file(config).config)).total)
+    room = int(3.5 * memory.member_estimate(make_train(config_file.load_config_file(config).config)).total)
     out = tmp_path / "run"
     argv = [str(config), "--out", str(out), "--set", "members_per_slice=0", "--memory-limit", str(room)]
     assert run.main([*argv, "--time-limit", "1e-6"]) == 130  # stopped after its first chunk, with a checkpoint

@@ -178,9 +178,9 @@ def test_td3_learns_mountain_car():
 def test_the_td3_swimmer_experiment_is_rl_zoos_td3():
     from pathlib import Path
 
-    from ddpg_jax import run
+    from ddpg_jax import config_file
 
-    spec = run.load_config_file(Path(__file__).resolve().parents[1] / "experiments" / "td3_swimmer.py")
+    spec = config_file.load_config_file(Path(__file__).resolve().parents[1] / "experiments" / "td3_swimmer.py")
     c = spec.config
     assert (c.env, c.algorithm, c.gamma, c.hidden_sizes, spec.seeds) == ("Swimmer-v5", "td3", 0.9999, (256, 256), 8)
     assert c.updates_per_step == c.num_envs  # one update per environment step
