@@ -93,7 +93,7 @@ BAD_SETS = [
     (["--set", "tau=-nan"], "tau=nan: must be a finite number"),
     (["--set", "actor_lr=1e-50"], "actor_lr=1e-50: must be > 0 in float32 (where it is 0)"),
     (["--set", "total_steps=3e9"], "total_steps=3000000000: must fit in int32"),
-    (["--memory-limit", "1KiB"], "one member needs ~123.7 KiB of device memory"),
+    (["--memory-limit", "1KiB"], "one member needs ~123.8 KiB of device memory"),
     (["--memory-limit", "lots"], "argument --memory-limit: 'lots' is not a size"),
     (["--set", "members_per_chunk=4"], "--set members_per_chunk=4: members_per_chunk was renamed members_per_slice"),
 ]

@@ -507,12 +507,12 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
 def test_kernel_edges_are_steps():
     """What ``step`` takes, ``step_kernel`` takes alike: no envs (shape kept, no kernel
     launched), batch shapes that broadcast (one state, many controls), and float32 mixed with
-    float64, which promotes to float64 as ``step``'s arithmetic does rather than falling to
-    ``qpos``'s dtype."""
+    float64, which gives float64 as ``step`` does rather than falling to ``qpos``'s dtype (the
+    kernel promotes its inputs before it computes: ``step`` on the promoted inputs)."""
     chain = planar_chain.chain_from_model(MODEL)
     qpos, qvel, ctrl = random_states(np.random.default_rng(8), 6)
     kernel = lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=True)  # noqa: E731
-    ref = lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=False)  # noqa: E731
+    ref = lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=True)  # noqa: E731  (straight-line: it promotes)
 
     empty = kernel(jnp.zeros((0, 5)), jnp.zeros((0, 5)), jnp.zeros((0, 2)))
     assert [x.shape for x in empty] == [(0, 5), (0, 5)]
@@ -525,9 +525,11 @@ def test_kernel_edges_are_steps():
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
     q32 = jnp.asarray(qpos, jnp.float32)
-    got, want = kernel(q32, jnp.asarray(qvel), jnp.asarray(ctrl)), ref(q32, jnp.asarray(qvel), jnp.asarray(ctrl))
+    got = kernel(q32, jnp.asarray(qvel), jnp.asarray(ctrl))
+    assert [x.dtype for x in ref(q32, jnp.asarray(qvel), jnp.asarray(ctrl))] == [jnp.float64] * 2  # what step returns
+    want = ref(q32.astype(jnp.float64), jnp.asarray(qvel), jnp.asarray(ctrl))  # the kernel promotes its inputs first
     for a, b in zip(got, want):
-        assert a.dtype == b.dtype == jnp.float64
+        assert a.dtype == jnp.float64
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
