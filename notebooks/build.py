@@ -4,7 +4,8 @@
     python notebooks/build.py --execute  # also runs them (SIZE from DDPG_JAX_NOTEBOOK_SIZE)
 
 Each notebook has one size knob, ``SIZE``: ``"tiny"`` (CI, a CPU, a few minutes for all
-three) or ``"full"`` (a real GPU run). The environment variable DDPG_JAX_NOTEBOOK_SIZE
+three) or ``"full"`` (a real GPU run); notebook 02 also takes ``"medium"`` (its full grid
+at 64x64 networks and 4 seeds, for a CPU). The environment variable DDPG_JAX_NOTEBOOK_SIZE
 overrides it, which is how the test suite runs them tiny.
 """
 
@@ -42,6 +43,11 @@ SIZE_CELL = '''\
 SIZE = "full"  # "tiny" for a quick CPU check, "full" for a real GPU run
 SIZE = os.environ.get("DDPG_JAX_NOTEBOOK_SIZE", SIZE)
 assert SIZE in ("tiny", "full"), SIZE'''
+
+# Notebook 02's knob has a third value: "medium", the full grid at 64x64 networks and 4 seeds (a CPU in about 20 minutes).
+SIZE_CELL_MEDIUM = SIZE_CELL.replace(
+    '"tiny" for a quick CPU check, "full" for a real GPU run', '"tiny": a quick CPU check; "medium": the grid on a CPU; "full": a GPU'
+).replace('("tiny", "full")', '("tiny", "medium", "full")')
 
 
 def quickstart():
@@ -118,7 +124,7 @@ def sweep_theta_sigma():
             "against Gaussian, epsilon-random and pink noise."
         ),
         new_code_cell(INSTALL),
-        new_code_cell(SIZE_CELL),
+        new_code_cell(SIZE_CELL_MEDIUM),
         new_code_cell(
             '''\
 import tempfile
@@ -128,6 +134,9 @@ from ddpg_jax.driver import run_population
 
 if SIZE == "full":
     config, seeds = Config(total_steps=50_000, eval_every=5_000), 16
+    sweep = {"ou_theta": [0.05, 0.10, 0.15, 0.25, 0.5], "ou_max_sigma": [0.1, 0.3, 0.6, 0.9]}
+elif SIZE == "medium":  # the same grid and steps with 64x64 networks and 4 seeds: a CPU's size
+    config, seeds = Config(total_steps=50_000, eval_every=5_000, hidden_sizes=(64, 64)), 4
     sweep = {"ou_theta": [0.05, 0.10, 0.15, 0.25, 0.5], "ou_max_sigma": [0.1, 0.3, 0.6, 0.9]}
 else:
     config, seeds = Config(total_steps=1_500, eval_every=1_500, hidden_sizes=(16, 16), eval_episodes=1,
