@@ -77,6 +77,11 @@ part_td3() {  # our TD3 and rejax's TD3 as published: the same algorithm, the sa
     run td3 300 python3 benchmarks/gpu.py --part td3 --populations 1,1024 --chunk-steps 500 --rejax-hidden 256
 }
 
+part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against the same population without it
+    run pbt_overhead_1024 200 python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 20000 --eval-every 2000
+    run pbt_overhead_16 120 python3 benchmarks/pbt_overhead.py --population 16 --hidden 256,256 --total-steps 20000 --eval-every 2000
+}
+
 part_notebooks() {  # notebooks 02 and 03 at full size side by side, each executed in place and copied to $out with its outputs
     for nb in 02_sweep_theta_sigma 03_swimmer; do
         run "notebook_$nb" 560 DDPG_JAX_NOTEBOOK_SIZE=full python3 notebooks/build.py --execute --only "$nb.ipynb" \
