@@ -177,7 +177,9 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
         row = {"combination": int(combo), "seeds": len(group), "diverged": int(diverged.get(combo, 0)), "gymnasium mean": mean,
                "ci low": lo, "ci high": hi, "gymnasium median": float(np.median(group["return"])) if len(group) else np.nan}
         if threshold is not None:
-            row["solved"] = float(np.mean(group["return"] >= threshold)) if len(group) else np.nan
+            solved = int(np.sum(group["return"] >= threshold))
+            row["solved"] = solved / len(group) if len(group) else np.nan
+            row["solved low"], row["solved high"] = outputs.wilson_ci(solved, len(group))  # 95% Wilson, over seeds
         if jax_eval is not None:
             row[f"in-JAX {actor} eval"] = float(jax_eval.loc[group["member"]].mean()) if len(group) else np.nan
         rows.append(row)
@@ -218,6 +220,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         text += (f"Left out: {len(left_out)} of {len(asked)} members, which diverged in training (see divergence.csv): "
                  f"{', '.join(map(str, left_out))}.\n\n")
     text += summary.to_markdown(index=False, floatfmt=".2f") if _has_tabulate() else summary.to_string(index=False)
+    if spec.threshold is not None:
+        text += (f"\n\nsolved: the fraction of seeds whose mean Gymnasium return reached {spec.threshold:g}; "
+                 "solved low / high: its 95% Wilson interval over seeds.")
     (run_dir / SUMMARY_FILE.format(suffix=suffix)).write_text(text + "\n")
     print(text)
     return 0

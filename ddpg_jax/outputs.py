@@ -162,6 +162,22 @@ def write_table(df: pd.DataFrame, path_without_suffix: str | Path) -> list[Path]
 
 
 # --------------------------------------------------------------------------- statistics
+def wilson_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a fraction ``successes / n`` (seeds that solved, say).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n
+    successes: 0 of 16 gives [0, 0.19]. ``n == 0`` gives NaNs."""
+    from scipy.stats import norm
+
+    if n == 0:
+        return float("nan"), float("nan")
+    z = float(norm.ppf(0.5 + level / 2))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
 def bootstrap_mean_ci(values, n_resamples: int = BOOTSTRAP_RESAMPLES, level: float = 0.95, seed: int = 0):
     """Mean over axis 0 (seeds) and its percentile-bootstrap CI, resampling seeds with replacement.
 

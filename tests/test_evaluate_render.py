@@ -56,7 +56,10 @@ def test_evaluate_cli_writes_tables_and_summary(run_dir, capsys):
     df = pd.read_csv(run_dir / "gymnasium_eval.csv")
     assert len(df) == 4 and {"return", "length", "terminated", "ou_theta", "seed"} <= set(df.columns)
     text = (run_dir / "gymnasium_summary.md").read_text()
-    assert "gymnasium mean" in text and "in-JAX final eval" in text
+    assert "gymnasium mean" in text and "in-JAX final eval" in text and "Wilson" in text
+    summary = evaluate.summarise(df, run_dir, threshold=-1e9)  # every seed "solves": the interval's top is 1
+    assert list(summary["solved"]) == [1.0, 1.0] and list(summary["solved high"]) == [1.0, 1.0]
+    assert all(0 < summary["solved low"]) and all(summary["solved low"] < 1)  # 2 of 2 seeds: Wilson [0.34, 1]
     assert evaluate.main([str(run_dir), "--member", "9"]) == 2
     assert "member 9 does not exist" in capsys.readouterr().err
 

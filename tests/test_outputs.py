@@ -192,3 +192,12 @@ def test_smoothed_training_returns_is_a_moving_average_held_between_episodes():
     np.testing.assert_array_equal(grid, np.arange(100, 1001, 100))
     np.testing.assert_array_equal(values[0], [1, 2, 3, 3, 3, 3, 3, 3, 10, 10])
     assert np.isnan(values[1]).all()  # no episodes yet
+
+
+@pytest.mark.parametrize("successes,n", [(0, 16), (3, 16), (16, 16), (1, 1), (7, 64)])
+def test_wilson_interval_is_scipys(successes, n):
+    from scipy.stats import binomtest
+
+    reference = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(outputs.wilson_ci(successes, n), (reference.low, reference.high), atol=1e-12)
+    assert all(np.isnan(outputs.wilson_ci(0, 0)))
