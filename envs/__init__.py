@@ -164,9 +164,11 @@ def make(name: str, max_episode_steps: int = 0, physics: str = "auto", **kwargs)
     if name in REGISTRY:
         env = REGISTRY[name].make(**kwargs)
     elif name.startswith("brax:"):
-        import brax.envs
-
+        from envs.base import without_optional_backend_noise
         from envs.brax_adapter import BraxToGymnax
+
+        with without_optional_backend_noise():
+            import brax.envs
 
         brax_name = name.split(":", 1)[1]
         env = BraxToGymnax(brax.envs.get_environment(brax_name, **kwargs), name=brax_name)

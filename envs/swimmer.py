@@ -74,14 +74,16 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from brax.envs import base as brax_base
-from brax.envs import register_environment
 from flax import struct
 from gymnax.environments import environment, spaces
-from mujoco import mjx
 
 from envs import planar_chain
-from envs.base import EnvWarning
+from envs.base import EnvWarning, without_optional_backend_noise
+
+with without_optional_backend_noise():
+    from brax.envs import base as brax_base
+    from brax.envs import register_environment
+    from mujoco import mjx
 
 DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "swimmer.xml")
 """Path of the vendored, unmodified Gymnasium ``swimmer.xml``."""

@@ -708,3 +708,22 @@ def test_float32_closed_form_no_further_from_mujoco_than_mjx():
                 log_err[p] += np.log10(np.abs(ours[p] - ref).max(axis=1) + 1e-12) / len(acts)
         diff = log_err["closed_form"] - log_err["mjx"]
         assert diff.mean() < 0.15 + 2 * diff.std() / np.sqrt(B32), (diff.mean(), diff.std())
+
+
+def test_mjx_import_noise_is_dropped_and_other_output_kept(capsys):
+    """MJX prints "Failed to import warp" for a backend this project never uses; the Swimmer's imports drop just that."""
+    from envs.base import without_optional_backend_noise
+
+    with without_optional_backend_noise():
+        print("Failed to import warp: No module named 'warp'")
+        print("Failed to import mujoco_warp: No module named 'warp'")
+        print("something else a library says")
+    assert capsys.readouterr().out == "something else a library says\n"
+
+
+def test_a_swimmer_is_made_without_the_warp_lines():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", "import envs; envs.make('Swimmer-v5')"], capture_output=True, text=True, check=True)
+    assert "warp" not in done.stdout + done.stderr, done.stdout + done.stderr
