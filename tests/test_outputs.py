@@ -201,3 +201,4 @@ def test_wilson_interval_is_scipys(successes, n):
     reference = binomtest(successes, n).proportion_ci(confidence_level=0.95, method="wilson")
     np.testing.assert_allclose(outputs.wilson_ci(successes, n), (reference.low, reference.high), atol=1e-12)
     assert all(np.isnan(outputs.wilson_ci(0, 0)))
+    assert outputs.wilson_ci(0, 3)[0] == 0.0 and outputs.wilson_ci(3, 3)[1] == 1.0  # the ends exactly, not round-off beside them
