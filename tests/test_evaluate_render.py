@@ -2,6 +2,7 @@
 
 import json
 import os
+from pathlib import Path
 
 import gymnasium as gym
 import jax
@@ -257,3 +258,23 @@ def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt
                               capture_output=True, text=True, timeout=300)
         assert done.returncode == 2, done.stderr
         assert done.stderr.startswith(f"error: the saved parameters in {run / 'params'} are unreadable (") and done.stderr.count("\n") == 1, done.stderr
+
+
+def test_best_member_is_picked_by_the_in_jax_evaluation_and_read_on_gymnasium(run_dir, capsys):
+    """experiments/best_member.py: the member with the best final in-JAX evaluation, and its own Gymnasium mean."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "best_member.py"
+    spec = importlib.util.spec_from_file_location("best_member", path)
+    best_member = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(best_member)
+    assert evaluate.main([str(run_dir), "--episodes", "2"]) == 0
+    row = best_member.best_member(run_dir)
+    evaluations = pd.read_csv(run_dir / "eval.csv")
+    final = evaluations[evaluations["step"] == evaluations["step"].max()].groupby("member")["return"].mean()
+    assert row["best member"] == final.idxmax() and row["in-JAX final eval"] == final.max()
+    gymnasium = pd.read_csv(run_dir / "gymnasium_eval.csv")
+    assert row["its Gymnasium return"] == gymnasium[gymnasium["member"] == row["best member"]]["return"].mean()
+    assert best_member.main(["--group", "a", str(run_dir), "--group", "b", str(run_dir)]) == 0
+    assert best_member.main(["--group", "a", str(run_dir / "missing")]) == 2
+    assert "error:" in capsys.readouterr().err
