@@ -30,6 +30,7 @@ the compiled chunk is the same function of it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 import time
@@ -499,27 +500,30 @@ class _CallTimings:
         return {**self.seconds, "total": time.perf_counter() - self.started, "agent_steps_trained": self.agent_steps - self.agent_steps_start}
 
 
+# Jitted once per process (not per run), so a second run with the same trainer, a benchmark's
+# repeat or a notebook's next cell, compiles neither again; both donate the population's state.
+@functools.partial(jax.jit, static_argnames=("copy_buffer",), donate_argnums=0)
+def _copy_members(state, child, parent, step, *, copy_buffer: bool):
+    return state._replace(members=pbt_lib.copy_members(state.members, child, parent, copy_buffer, step))
+
+
+@functools.partial(jax.jit, static_argnames=("with_hparams",), donate_argnums=0)
+def _set_hparams(state, hparams, *, with_hparams):
+    agent = jax.vmap(with_hparams)(state.members.agent, hparams)
+    return state._replace(members=state.members._replace(agent=agent))
+
+
 class _HyperparameterControl:
     """A run's hyperparameters that change between chunks (a schedule, PBT): a slice's values now, and their changes.
 
     The decisions are :func:`ddpg_jax.pbt.change_at`'s; here they are applied on the device:
     the copies of members' states (:func:`ddpg_jax.pbt.copy_members`) and the new values in
     the agents' state (the learning rates in their optimiser states,
-    ``Algorithm.with_hparams``). Both are jitted and donate the state."""
+    ``Algorithm.with_hparams``): ``_copy_members`` and ``_set_hparams``, jitted once per process."""
 
     def __init__(self, config: Config, trainer: Trainer, pbt, schedule):
         self.config, self.pbt, self.schedule = config, pbt, schedule
-        algorithm = trainer.algorithm
-
-        def set_hparams(state, hparams):
-            agent = jax.vmap(algorithm.with_hparams)(state.members.agent, hparams)
-            return state._replace(members=state.members._replace(agent=agent))
-
-        def copy(state, child, parent, step):
-            return state._replace(members=pbt_lib.copy_members(state.members, child, parent, pbt.copy_buffer, step))
-
-        self._set = jax.jit(set_hparams, donate_argnums=0)
-        self._copy = jax.jit(copy, donate_argnums=0)
+        self._with_hparams = trainer.algorithm.with_hparams
 
     def start(self, sub: Population, n_real: int) -> dict:
         """A fresh slice's real members' values: the population's, with the schedule's step-0 values in place."""
@@ -544,9 +548,10 @@ class _HyperparameterControl:
         if replaced.any():
             child = np.flatnonzero(replaced)
             as_int32 = lambda x: jax.numpy.asarray(x, np.int32)  # noqa: E731
-            state = self._copy(state, as_int32(child), as_int32(change.parent[child]), as_int32(step))
+            state = _copy_members(state, as_int32(child), as_int32(change.parent[child]), as_int32(step), copy_buffer=self.pbt.copy_buffer)
         hparams = self.device_hparams(sub, change.hparams, n_real)
-        state = self._set(state, hparams)  # a copy's optimisers came with its parent's rates: every member gets its own
+        # a copy's optimisers came with its parent's rates: every member gets its own
+        state = _set_hparams(state, hparams, with_hparams=self._with_hparams)
         rows = {"hyperparameters": pbt_lib.hparam_rows(step, members[:n_real], change.hparams, change.changed | replaced)}
         if change.pbt_rows:
             rows["pbt"] = change.pbt_rows
