@@ -44,7 +44,8 @@ SIZE = "full"  # "tiny" for a quick CPU check, "full" for a real GPU run
 SIZE = os.environ.get("DDPG_JAX_NOTEBOOK_SIZE", SIZE)
 assert SIZE in ("tiny", "full"), SIZE'''
 
-# Notebook 02's knob has a third value: "medium", the full grid at 64x64 networks and 4 seeds (a CPU in about 20 minutes).
+# Notebook 02's knob has a third value: "medium", the full grid at 64x64 networks and 4 seeds (80 agents x 50k steps,
+# then 4 noises x 4 seeds: 4.8M agent-steps; on a 2-core CPU shared with two other jobs it had not finished in 75 minutes).
 SIZE_CELL_MEDIUM = SIZE_CELL.replace(
     '"tiny" for a quick CPU check, "full" for a real GPU run', '"tiny": a quick CPU check; "medium": the grid on a CPU; "full": a GPU'
 ).replace('("tiny", "full")', '("tiny", "medium", "full")')
