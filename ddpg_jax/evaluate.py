@@ -151,6 +151,20 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
     return table
 
 
+def in_jax_eval(run_dir: str | Path, actor: str = "final") -> pd.Series | None:
+    """Each member's in-JAX evaluation return (the mean over an evaluation's episodes) of ``actor``:
+    at the last evaluation for ``final``, its best evaluation for ``best``; None without ``eval.csv``."""
+    from ddpg_jax import outputs
+
+    eval_path = outputs.table_csv(run_dir, "evaluations")
+    if not eval_path.is_file():
+        return None
+    per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
+    if actor == "best":
+        return per_eval.groupby("member").max()
+    return per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
+
+
 def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None, actor: str = "final",
               diverged_combinations: Sequence[int] = ()) -> pd.DataFrame:
     """Per combination: Gymnasium mean return (95% bootstrap CI over seeds) beside the in-JAX eval
@@ -161,14 +175,7 @@ def summarise(gym_df: pd.DataFrame, run_dir: str | Path, threshold: float | None
     from ddpg_jax import outputs
 
     per_member = gym_df.groupby(["combination", "member"])["return"].mean().reset_index()
-    eval_path = outputs.table_csv(run_dir, "evaluations")
-    jax_eval = None
-    if eval_path.is_file():
-        per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
-        if actor == "best":
-            jax_eval = per_eval.groupby("member").max()
-        else:
-            jax_eval = per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
+    jax_eval = in_jax_eval(run_dir, actor)
     diverged = pd.Series(list(diverged_combinations), dtype=np.int64).value_counts()
     rows = []
     for combo in sorted(set(per_member["combination"].tolist()) | set(diverged.index.tolist())):

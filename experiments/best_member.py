@@ -20,13 +20,14 @@ from pathlib import Path
 import pandas as pd
 
 from ddpg_jax import outputs
-from ddpg_jax.evaluate import EVAL_FILE
+from ddpg_jax.evaluate import EVAL_FILE, in_jax_eval
 
 
 def best_member(run_dir: Path) -> dict:
     """The member with the best final in-JAX evaluation, its values there and on Gymnasium."""
-    evaluations = pd.read_csv(outputs.table_csv(run_dir, "evaluations"))
-    final = evaluations[evaluations["step"] == evaluations["step"].max()].groupby("member")["return"].mean()
+    final = in_jax_eval(run_dir, "final")
+    if final is None:
+        raise FileNotFoundError(f"{run_dir} has no in-JAX evaluations (eval.csv): not a finished run directory")
     member = int(final.idxmax())
     gymnasium_path = run_dir / EVAL_FILE.format(suffix="")
     if not gymnasium_path.is_file():
