@@ -228,6 +228,16 @@ def test_a_pbt_run_resumes_bit_for_bit_past_its_exploit_steps(tmp_path, pbt_run,
 
 
 @pytest.mark.slow
+def test_a_second_pbt_run_compiles_neither_the_copy_nor_the_new_values_again(pbt_run, run_population_of, run_trainer):
+    """The exploit step's two programs are compiled once per process: a benchmark's repeat or a notebook's next run reuses them."""
+    compiled = driver._copy_members._cache_size(), driver._set_hparams._cache_size()
+    assert min(compiled) >= 1
+    again = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=RUN_PBT)
+    assert (driver._copy_members._cache_size(), driver._set_hparams._cache_size()) == compiled
+    same_tables(pbt_run, again)
+
+
+@pytest.mark.slow
 def test_a_replayed_schedule_changes_the_hyperparameters_at_its_steps(plain_run, run_population_of, run_trainer):
     schedule = Schedule(steps=(0, 300), values={"actor_lr": (1e-4, 1e-2), "ou_max_sigma": (0.3, 0.6)})
     result = driver.run_population(RUN, run_population_of, trainer=run_trainer, schedule=schedule)
