@@ -82,6 +82,27 @@ part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against
     run pbt_overhead_16 120 python3 benchmarks/pbt_overhead.py --population 16 --hidden 256,256 --total-steps 20000 --eval-every 2000
 }
 
+part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer, 3 runs a side, on the one-kernel step
+    # Six runs share the card; each trains until --time-limit, and the next command resumes it on the warm
+    # machine (/tmp keeps them). Each finished run is evaluated on Gymnasium and comes back in $OUT/pbt_swimmer.tar.gz.
+    local dir=/tmp/pbt_swimmer
+    mkdir -p "$dir"
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
+    for s in 0 100 200; do
+        for arm in "grid fig10_swimmer_theta_sigma.py --seeds 3" "pbt pbt_swimmer.py"; do
+            set -- $arm
+            local name=$1 file=$2 run_dir="$dir/$1-$s"; shift 2
+            local train="python3 -m ddpg_jax.run experiments/$file $* --base-seed $s --set physics=${PHYSICS:-kernel} ${EXTRA_SET:-} --out $run_dir"
+            [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
+            [ -f "$run_dir/summary.csv" ] && train=true
+            run "pbt_swimmer_$name-$s" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
+                "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" &
+        done
+    done
+    wait
+    tar -czf "$out/pbt_swimmer.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params . && ls -la "$out/pbt_swimmer.tar.gz"
+}
+
 part_notebooks() {  # notebooks 02 and 03 at full size side by side, each executed in place and copied to $out with its outputs
     for nb in 02_sweep_theta_sigma 03_swimmer; do
         run "notebook_$nb" 560 DDPG_JAX_NOTEBOOK_SIZE=full python3 notebooks/build.py --execute --only "$nb.ipynb" \
