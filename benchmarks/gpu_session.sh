@@ -43,11 +43,14 @@ part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA clos
     # what physics="auto" picks on this card, and what its probe (a compile and a check against the XLA program) costs
     run kernel_auto 120 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
 }
-part_first() {  # everything #24 needs, in one call of about 7 minutes: the kernel, then the trainer on it
+part_auto() {  # what physics="auto" picks on this card (under a minute): whether the Swimmer runs can use the kernel
     python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
+    run kernel_auto 45 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
+}
+part_first() {  # everything #24 needs, in one call of about 7 minutes: the kernel, then the trainer on it
+    part_auto
     run kernel_grid "${GRID_S:-150}" python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json" --steps 500 \
         --variants "${VARIANTS:-128x4,32x1,64x2,128x1,256x4}" --batches "${BATCHES:-1,256,4096,16384}"
-    run kernel_auto 45 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
     run trainer "${TRAINER_S:-170}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
         --populations 1,1024,4096 --chunk-steps 500 --json "$out/trainer.json"
     run kernels "${KERNELS_S:-45}" python3 benchmarks/op_profile.py --program physics --physics kernel --population 1 --steps 200 --executions 2
@@ -78,7 +81,8 @@ part_td3() {  # our TD3 and rejax's TD3 as published: the same algorithm, the sa
 }
 
 part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against the same population without it
-    run pbt_overhead_1024 200 python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 20000 --eval-every 2000
+    # at 1024 members about 185k agent-steps/s (the 256x256 row below): 6 chunks of 1,000 steps, about 33 s a run, 6 runs
+    run pbt_overhead_1024 270 python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 6000 --eval-every 1000 --repeats 2
     run pbt_overhead_16 120 python3 benchmarks/pbt_overhead.py --population 16 --hidden 256,256 --total-steps 20000 --eval-every 2000
 }
 
