@@ -81,7 +81,7 @@ part_td3() {  # our TD3 and rejax's TD3 as published: the same algorithm, the sa
 }
 
 part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against the same population without it
-    # at 1024 members about 185k agent-steps/s (the 256x256 row below): 6 chunks of 1,000 steps, about 33 s a run, 6 runs
+    # at 1024 members about 185k agent-steps/s (RESULTS.md, "Ours and the update ceiling"): 6 chunks of 1,000 steps, about 33 s a run, 6 runs
     run pbt_overhead_1024 270 python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 6000 --eval-every 1000 --repeats 2
     run pbt_overhead_16 120 python3 benchmarks/pbt_overhead.py --population 16 --hidden 256,256 --total-steps 20000 --eval-every 2000
 }
