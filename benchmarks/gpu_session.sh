@@ -107,6 +107,13 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
     tar -czf "$out/pbt_swimmer.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params . && ls -la "$out/pbt_swimmer.tar.gz"
 }
 
+part_pbt_last() {  # #27 in one call of about 9 minutes: what auto picks, the Swimmer comparison, then PBT's cost at 1024
+    part_auto
+    CHAIN_S="${CHAIN_S:-300}" RUN_LIMIT_S="${RUN_LIMIT_S:-260}" part_pbt_swimmer
+    run pbt_overhead_1024 "${OVERHEAD_S:-150}" python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 \
+        --total-steps 6000 --eval-every 1000 --repeats 1
+}
+
 part_notebooks() {  # notebooks 02 and 03 at full size side by side, each executed in place and copied to $out with its outputs
     for nb in 02_sweep_theta_sigma 03_swimmer; do
         run "notebook_$nb" 560 DDPG_JAX_NOTEBOOK_SIZE=full python3 notebooks/build.py --execute --only "$nb.ipynb" \
