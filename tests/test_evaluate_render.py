@@ -260,7 +260,7 @@ def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt
         assert done.stderr.startswith(f"error: the saved parameters in {run / 'params'} are unreadable (") and done.stderr.count("\n") == 1, done.stderr
 
 
-def test_best_member_is_picked_by_the_in_jax_evaluation_and_read_on_gymnasium(run_dir, capsys):
+def test_best_member_is_picked_by_the_in_jax_evaluation_and_read_on_gymnasium(run_dir, capsys, tmp_path):
     """experiments/best_member.py: the member with the best final in-JAX evaluation, and its own Gymnasium mean."""
     import importlib.util
 
@@ -275,6 +275,9 @@ def test_best_member_is_picked_by_the_in_jax_evaluation_and_read_on_gymnasium(ru
     assert row["best member"] == final.idxmax() and row["in-JAX final eval"] == final.max()
     gymnasium = pd.read_csv(run_dir / "gymnasium_eval.csv")
     assert row["its Gymnasium return"] == gymnasium[gymnasium["member"] == row["best member"]]["return"].mean()
-    assert best_member.main(["--group", "a", str(run_dir), "--group", "b", str(run_dir)]) == 0
+    assert row["best of any member"] == gymnasium.groupby("member")["return"].mean().max()
+    figure = tmp_path / "picks.png"
+    assert best_member.main(["--group", "a", str(run_dir), "--group", "b", str(run_dir), "--plot", str(figure)]) == 0
+    assert figure.read_bytes().startswith(b"\x89PNG")
     assert best_member.main(["--group", "a", str(run_dir / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
