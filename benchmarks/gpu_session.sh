@@ -88,7 +88,7 @@ part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against
 
 part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer, 3 runs a side, on the one-kernel step
     # Six runs share the card; each trains until --time-limit, and the next command resumes it on the warm
-    # machine (/tmp keeps them). Each finished run is evaluated on Gymnasium and comes back in $OUT/pbt_swimmer.tar.gz.
+    # machine (/tmp keeps them). Each run is evaluated on Gymnasium once finished and comes back in $OUT/pbt_swimmer_NAME-SEED.tar.gz.
     local dir=/tmp/pbt_swimmer
     mkdir -p "$dir"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
@@ -100,11 +100,12 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
             [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
             [ -f "$run_dir/summary.csv" ] && train=true
             run "pbt_swimmer_$name-$s" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
-                "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" &
-        done
+                "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" \
+                ";" tar -czf "$out/pbt_swimmer_$name-$s.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params "$name-$s" &
+        done  # each run's directory comes back as soon as it is done (a call cut short keeps those)
     done
     wait
-    tar -czf "$out/pbt_swimmer.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params . && ls -la "$out/pbt_swimmer.tar.gz"
+    ls -la "$out"/pbt_swimmer_*.tar.gz
 }
 
 part_pbt_last() {  # #27 in one call of about 9 minutes: what auto picks, the Swimmer comparison, then PBT's cost at 1024
