@@ -49,7 +49,7 @@ def plot(rows: list[dict], summary: list[dict], path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, ax = plt.subplots(figsize=(2.2 + 1.6 * len(summary), 4.2))
+    fig, ax = plt.subplots(figsize=(3.4 + 1.6 * len(summary), 4.4))
     names = [g["group"] for g in summary]
     rng = np.random.default_rng(0)  # jitter only
     for x, name in enumerate(names):
