@@ -3,8 +3,9 @@
 Both runs go through :func:`ddpg_jax.driver.run_population` (chunks, records, evaluations),
 the same population and config; the PBT run exploits and explores after every ``--interval``
 steps (by default every chunk: the most often it can), copying a quarter of the members,
-replay buffers included. Each is run once to compile, then ``--repeats`` times in turns; the
-table gives the medians of wall-clock agent-steps/s (the first call's compile left out).
+replay buffers included. Each is run once to compile, then ``--repeats`` times in turns (the
+order alternating between rounds); the table gives the medians of wall-clock agent-steps/s
+(the first call's compile left out) and the median of each round's own ratio.
 
     python benchmarks/pbt_overhead.py --population 16 --total-steps 20000 --eval-every 2000
     python benchmarks/pbt_overhead.py --population 1024 --hidden 256,256     # a GPU
@@ -47,7 +48,8 @@ def main(argv=None):
     rates = {name: [] for name in runs}
     copies = 0
     for round_ in range(args.repeats + 1):  # round 0 compiles
-        for name, block in runs.items():
+        # the order alternates between rounds, so that neither run always follows the other (caches, clocks)
+        for name, block in (list(runs.items()) if round_ % 2 else list(runs.items())[::-1]):
             t = time.perf_counter()
             result = run_population(config, population, trainer=trainer, pbt=block)
             seconds = time.perf_counter() - t
@@ -57,8 +59,11 @@ def main(argv=None):
                 copies = int(result.pbt["step"].size)
         print(f"# round {round_}: {({k: v[-1] for k, v in rates.items() if v})}", flush=True)
     base = statistics.median(rates["without PBT"])
+    # each round's own ratio too: the two runs of a round share the machine's state of the moment
+    paired = statistics.median(w / wo for w, wo in zip(rates["with PBT"], rates["without PBT"]))
     rows = [{"run": name, "agent-steps/s (median)": statistics.median(r), "x without PBT": statistics.median(r) / base,
-             "runs": len(r)} for name, r in rates.items()]
+             "x without PBT, same round (median)": paired if block is not None else 1.0, "runs": len(r)}
+            for (name, r), block in zip(rates.items(), runs.values())]
     print_table(rows)
     print(f"# {copies} copies per PBT run ({config.num_chunks - 1} exploit steps at most)")
 
