@@ -108,6 +108,18 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
     ls -la "$out"/pbt_swimmer_*.tar.gz
 }
 
+part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1M steps, against swimmer_best's 357.1
+    # Trains until --time-limit; the next command on the warm machine resumes it (/tmp keeps it). Once finished it is
+    # evaluated on Gymnasium, final and best-evaluation actors, and comes back in $OUT/pbt_swimmer_best.tar.gz.
+    local run_dir=/tmp/pbt_swimmer_best
+    local train="python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set physics=${PHYSICS:-kernel} ${EXTRA_SET:-} --out $run_dir"
+    [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
+    [ -f "$run_dir/summary.csv" ] && train=true
+    run pbt_swimmer_best "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-500}" \
+        "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best \
+        ";" tar -czf "$out/pbt_swimmer_best.tar.gz" -C /tmp --exclude checkpoint.npz --exclude params pbt_swimmer_best
+}
+
 part_pbt_last() {  # #27 in one call of about 9 minutes: what auto picks, the Swimmer comparison, then PBT's cost at 1024
     part_auto
     CHAIN_S="${CHAIN_S:-300}" RUN_LIMIT_S="${RUN_LIMIT_S:-260}" part_pbt_swimmer
