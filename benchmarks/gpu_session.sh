@@ -88,7 +88,8 @@ part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against
 
 part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer, 3 runs a side, on the one-kernel step
     # Six runs share the card; each trains until --time-limit, and the next command resumes it on the warm
-    # machine (/tmp keeps them). Each run is evaluated on Gymnasium once finished and comes back in $OUT/pbt_swimmer_NAME-SEED.tar.gz.
+    # machine (/tmp keeps them). Each run is evaluated on Gymnasium once finished (summary.csv written: exit 0, or 3
+    # with a member diverged) and comes back in $OUT/pbt_swimmer_NAME-SEED.tar.gz.
     local dir=/tmp/pbt_swimmer
     mkdir -p "$dir"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
@@ -100,7 +101,7 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
             [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
             [ -f "$run_dir/summary.csv" ] && train=true
             run "pbt_swimmer_$name-$s" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
-                "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" \
+                ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" \
                 ";" tar -czf "$out/pbt_swimmer_$name-$s.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params "$name-$s" &
         done  # each run's directory comes back as soon as it is done (a call cut short keeps those)
     done
@@ -109,14 +110,15 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
 }
 
 part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1M steps, against swimmer_best's 357.1
-    # Trains until --time-limit; the next command on the warm machine resumes it (/tmp keeps it). Once finished it is
+    # Trains until --time-limit; the next command on the warm machine resumes it (/tmp keeps it). Once finished (exit 0,
+    # or 3 with a member diverged: summary.csv is written either way) it is
     # evaluated on Gymnasium, final and best-evaluation actors, and comes back in $OUT/pbt_swimmer_best.tar.gz.
     local run_dir=/tmp/pbt_swimmer_best
     local train="python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set physics=${PHYSICS:-kernel} ${EXTRA_SET:-} --out $run_dir"
     [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
     [ -f "$run_dir/summary.csv" ] && train=true
     run pbt_swimmer_best "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-500}" \
-        "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best \
+        ";" "[ -f $run_dir/summary.csv ]" "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best \
         ";" tar -czf "$out/pbt_swimmer_best.tar.gz" -C /tmp --exclude checkpoint.npz --exclude params pbt_swimmer_best
 }
 
