@@ -36,16 +36,32 @@ run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt
     echo "# [$name] exit ${PIPESTATUS[0]} after $((SECONDS - t0)) s" | tee -a "$out/$name.txt"
 }
 
-part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA closed form, its compile, envs per program x warps
+physics_auto() {  # physics_auto TIMEOUT_S: what physics="auto" picks on this card, and what its probe costs
+    run kernel_auto "$1" python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
+}
+compute_capability() {
     python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
+}
+resumable() {  # resumable RUN_DIR COMMAND...: COMMAND for a new run, --resume for one begun, nothing for one finished
+    local run_dir=$1; shift
+    if [ -f "$run_dir/summary.csv" ]; then echo true
+    elif [ -f "$run_dir/config.json" ]; then echo "python3 -m ddpg_jax.run --resume $run_dir"
+    else echo "$*"; fi
+}
+pbt_overhead_1024() {  # pbt_overhead_1024 TIMEOUT_S REPEATS: PBT's cost at 1024 members of 256x256
+    run pbt_overhead_1024 "$1" python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 6000 \
+        --eval-every 1000 --repeats "$2"
+}
+
+part_kernel() {  # the one-kernel step: parity with C MuJoCo beside the XLA closed form, its compile, envs per program x warps
+    compute_capability
     python3 -c "import triton; print('triton', triton.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
     run kernel_grid 300 python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json"
-    # what physics="auto" picks on this card, and what its probe (a compile and a check against the XLA program) costs
-    run kernel_auto 120 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
+    physics_auto 120  # its probe: a compile and a check against the XLA program
 }
 part_auto() {  # what physics="auto" picks on this card (under a minute): whether the Swimmer runs can use the kernel
-    python3 -c "import jax; d = jax.devices()[0]; print('compute capability', getattr(d, 'compute_capability', '?'))" 2>&1 | tee -a "$out/device.txt"
-    run kernel_auto 45 python3 -c "'import time, envs; t = time.perf_counter(); e = envs.make(\"Swimmer-v5\")[0]; print(envs.describe_physics(e), f\"; built in {time.perf_counter() - t:.1f} s\")'"
+    compute_capability
+    physics_auto 45
 }
 part_first() {  # everything #24 needs, in one call of about 7 minutes: the kernel, then the trainer on it
     part_auto
@@ -82,7 +98,7 @@ part_td3() {  # our TD3 and rejax's TD3 as published: the same algorithm, the sa
 
 part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against the same population without it
     # at 1024 members about 185k agent-steps/s (RESULTS.md, "Ours and the update ceiling"): 6 chunks of 1,000 steps, about 33 s a run, 6 runs
-    run pbt_overhead_1024 270 python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 6000 --eval-every 1000 --repeats 2
+    pbt_overhead_1024 270 2
     run pbt_overhead_16 120 python3 benchmarks/pbt_overhead.py --population 16 --hidden 256,256 --total-steps 20000 --eval-every 2000
 }
 
@@ -97,9 +113,9 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
         for arm in "grid fig10_swimmer_theta_sigma.py --seeds 3" "pbt pbt_swimmer.py"; do
             set -- $arm
             local name=$1 file=$2 run_dir="$dir/$1-$s"; shift 2
-            local train="python3 -m ddpg_jax.run experiments/$file $* --base-seed $s --set physics=${PHYSICS:-kernel} ${EXTRA_SET:-} --out $run_dir"
-            [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
-            [ -f "$run_dir/summary.csv" ] && train=true
+            local train
+            train=$(resumable "$run_dir" python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$s" \
+                --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir")
             run "pbt_swimmer_$name-$s" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
                 ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" \
                 ";" tar -czf "$out/pbt_swimmer_$name-$s.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params "$name-$s" &
@@ -114,9 +130,9 @@ part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1
     # or 3 with a member diverged: summary.csv is written either way) it is
     # evaluated on Gymnasium, final and best-evaluation actors, and comes back in $OUT/pbt_swimmer_best.tar.gz.
     local run_dir=/tmp/pbt_swimmer_best
-    local train="python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set physics=${PHYSICS:-kernel} ${EXTRA_SET:-} --out $run_dir"
-    [ -f "$run_dir/config.json" ] && train="python3 -m ddpg_jax.run --resume $run_dir"
-    [ -f "$run_dir/summary.csv" ] && train=true
+    local train
+    train=$(resumable "$run_dir" python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-kernel}" \
+        ${EXTRA_SET:-} --out "$run_dir")
     run pbt_swimmer_best "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-500}" \
         ";" "[ -f $run_dir/summary.csv ]" "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best \
         ";" tar -czf "$out/pbt_swimmer_best.tar.gz" -C /tmp --exclude checkpoint.npz --exclude params pbt_swimmer_best
@@ -125,8 +141,7 @@ part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1
 part_pbt_last() {  # #27 in one call of about 9 minutes: what auto picks, the Swimmer comparison, then PBT's cost at 1024
     part_auto
     CHAIN_S="${CHAIN_S:-300}" RUN_LIMIT_S="${RUN_LIMIT_S:-260}" part_pbt_swimmer
-    run pbt_overhead_1024 "${OVERHEAD_S:-150}" python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 \
-        --total-steps 6000 --eval-every 1000 --repeats 1
+    pbt_overhead_1024 "${OVERHEAD_S:-150}" 1
 }
 
 part_notebooks() {  # notebooks 02 and 03 at full size side by side, each executed in place and copied to $out with its outputs

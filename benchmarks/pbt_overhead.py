@@ -62,8 +62,8 @@ def main(argv=None):
     # each round's own ratio too: the two runs of a round share the machine's state of the moment
     paired = statistics.median(w / wo for w, wo in zip(rates["with PBT"], rates["without PBT"]))
     rows = [{"run": name, "agent-steps/s (median)": statistics.median(r), "x without PBT": statistics.median(r) / base,
-             "x without PBT, same round (median)": paired if block is not None else 1.0, "runs": len(r)}
-            for (name, r), block in zip(rates.items(), runs.values())]
+             "x without PBT, same round (median)": paired if name == "with PBT" else 1.0, "runs": len(r)}
+            for name, r in rates.items()]
     print_table(rows)
     print(f"# {copies} copies per PBT run ({config.num_chunks - 1} exploit steps at most)")
 

@@ -42,7 +42,7 @@ def best_member(run_dir: Path) -> dict:
 
 
 def plot(rows: list[dict], summary: list[dict], path: Path, title: str) -> Path:
-    """One column per group: every member's Gymnasium return (grey, one shade of jitter per run), each
+    """One column per group, its runs side by side: every member's Gymnasium return (grey), each
     run's pick (the best by in-JAX evaluation, black), and the group's mean of picks with its 95% CI."""
     import matplotlib
     matplotlib.use("Agg")
