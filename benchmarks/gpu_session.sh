@@ -134,8 +134,24 @@ part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1
     train=$(resumable "$run_dir" python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-kernel}" \
         ${EXTRA_SET:-} --out "$run_dir")
     run pbt_swimmer_best "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-500}" \
-        ";" "[ -f $run_dir/summary.csv ]" "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 "&&" python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best \
+        ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/gymnasium_eval_best.csv ] ||" \
+        "{ python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best; }; }" \
         ";" tar -czf "$out/pbt_swimmer_best.tar.gz" -C /tmp --exclude checkpoint.npz --exclude params pbt_swimmer_best
+}
+
+part_kernel_short() {  # the one-kernel step's three tables at two batches and two shapes (about a minute and a half)
+    compute_capability
+    run kernel_grid "${GRID_S:-100}" python3 benchmarks/swimmer_kernel.py --json "$out/swimmer_kernel.json" --steps 200 \
+        --parity-steps 200 --variants 128x4,32x1 --batches 1,4096
+}
+
+part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs and pbt_swimmer_best, each resumable
+    # Seven trainers latency-bound at small populations share the card well; repeat the call on the warm machine
+    # until every tar is back (each command resumes what the last one stopped).
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.11
+    CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}" part_pbt_swimmer_best &
+    CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}" part_pbt_swimmer
+    wait
 }
 
 part_pbt_last() {  # #27 in one call of about 9 minutes: what auto picks, the Swimmer comparison, then PBT's cost at 1024
