@@ -145,6 +145,13 @@ part_kernel_short() {  # the one-kernel step's three tables at two batches and t
         --parity-steps 200 --variants 128x4,32x1 --batches 1,4096
 }
 
+part_kernel_quick() {  # the kernel in about 4 minutes, for a call with little device time left: auto, two batches, the trainer
+    part_auto
+    part_kernel_short
+    run trainer "${TRAINER_S:-110}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
+        --populations 1,1024 --chunk-steps 500 --json "$out/trainer.json"
+}
+
 part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs and pbt_swimmer_best, each resumable
     # Seven trainers latency-bound at small populations share the card well; repeat the call on the warm machine
     # until every tar is back (each command resumes what the last one stopped).
