@@ -153,7 +153,7 @@ part_kernel_quick() {  # the kernel in about 4 minutes, for a call with little d
 }
 
 part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs and pbt_swimmer_best, each resumable
-    # Seven trainers latency-bound at small populations share the card well; repeat the call on the warm machine
+    # Seven trainers side by side on one card, each with 11-12% of its memory; repeat the call on the warm machine
     # until every tar is back (each command resumes what the last one stopped).
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.11
     CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}" part_pbt_swimmer_best &
