@@ -48,6 +48,16 @@ resumable() {  # resumable RUN_DIR COMMAND...: COMMAND for a new run, --resume f
     elif [ -f "$run_dir/config.json" ]; then echo "python3 -m ddpg_jax.run --resume $run_dir"
     else echo "$*"; fi
 }
+train_and_bring_back() {  # NAME RUN_DIR EVALUATED EVALUATE TRAIN...: train (or resume) until --time-limit; once finished
+    # (summary.csv written: exit 0, or 3 with a member diverged) run EVALUATE unless RUN_DIR/EVALUATED exists; then the run's
+    # directory, without checkpoint or params, to $out/NAME.tar.gz. CHAIN_S bounds the whole, RUN_LIMIT_S the training.
+    local name=$1 run_dir=$2 evaluated=$3 evaluate=$4; shift 4
+    local train
+    train=$(resumable "$run_dir" "$@")
+    run "$name" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
+        ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/$evaluated ] || { $evaluate; }; }" \
+        ";" tar -czf "$out/$name.tar.gz" -C "$(dirname "$run_dir")" --exclude checkpoint.npz --exclude params "$(basename "$run_dir")"
+}
 pbt_overhead_1024() {  # pbt_overhead_1024 TIMEOUT_S REPEATS: PBT's cost at 1024 members of 256x256
     run pbt_overhead_1024 "$1" python3 benchmarks/pbt_overhead.py --population 1024 --hidden 256,256 --total-steps 6000 \
         --eval-every 1000 --repeats "$2"
@@ -104,8 +114,8 @@ part_pbt() {  # what PBT costs (#27): agent-steps/s with PBT every chunk against
 
 part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer, 3 runs a side, on the one-kernel step
     # Six runs share the card; each trains until --time-limit, and the next command resumes it on the warm
-    # machine (/tmp keeps them). Each run is evaluated on Gymnasium once finished (summary.csv written: exit 0, or 3
-    # with a member diverged) and comes back in $OUT/pbt_swimmer_NAME-SEED.tar.gz.
+    # machine (/tmp keeps them). Each run is evaluated on Gymnasium once finished and comes back in
+    # $OUT/pbt_swimmer_NAME-SEED.tar.gz.
     local dir=/tmp/pbt_swimmer
     mkdir -p "$dir"
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.12
@@ -113,12 +123,10 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
         for arm in "grid fig10_swimmer_theta_sigma.py --seeds 3" "pbt pbt_swimmer.py"; do
             set -- $arm
             local name=$1 file=$2 run_dir="$dir/$1-$s"; shift 2
-            local train
-            train=$(resumable "$run_dir" python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$s" \
-                --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir")
-            run "pbt_swimmer_$name-$s" "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-420}" \
-                ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/gymnasium_eval.csv ] || python3 -m ddpg_jax.evaluate $run_dir --episodes 10; }" \
-                ";" tar -czf "$out/pbt_swimmer_$name-$s.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude params "$name-$s" &
+            train_and_bring_back "pbt_swimmer_$name-$s" "$run_dir" gymnasium_eval.csv \
+                "python3 -m ddpg_jax.evaluate $run_dir --episodes 10" \
+                python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$s" \
+                --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir" &
         done  # each run's directory comes back as soon as it is done (a call cut short keeps those)
     done
     wait
@@ -126,17 +134,12 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
 }
 
 part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1M steps, against swimmer_best's 357.1
-    # Trains until --time-limit; the next command on the warm machine resumes it (/tmp keeps it). Once finished (exit 0,
-    # or 3 with a member diverged: summary.csv is written either way) it is
+    # Trains until --time-limit; the next command on the warm machine resumes it (/tmp keeps it). Once finished it is
     # evaluated on Gymnasium, final and best-evaluation actors, and comes back in $OUT/pbt_swimmer_best.tar.gz.
     local run_dir=/tmp/pbt_swimmer_best
-    local train
-    train=$(resumable "$run_dir" python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-kernel}" \
-        ${EXTRA_SET:-} --out "$run_dir")
-    run pbt_swimmer_best "${CHAIN_S:-560}" "$train --quiet --time-limit ${RUN_LIMIT_S:-500}" \
-        ";" "[ -f $run_dir/summary.csv ]" "&&" "{ [ -f $run_dir/gymnasium_eval_best.csv ] ||" \
-        "{ python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best; }; }" \
-        ";" tar -czf "$out/pbt_swimmer_best.tar.gz" -C /tmp --exclude checkpoint.npz --exclude params pbt_swimmer_best
+    RUN_LIMIT_S="${RUN_LIMIT_S:-500}" train_and_bring_back pbt_swimmer_best "$run_dir" gymnasium_eval_best.csv \
+        "python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best" \
+        python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir"
 }
 
 part_kernel_short() {  # the one-kernel step's three tables at two batches and two shapes (about a minute and a half)
@@ -156,8 +159,9 @@ part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs an
     # Seven trainers side by side on one card, each with 11-12% of its memory; repeat the call on the warm machine
     # until every tar is back (each command resumes what the last one stopped).
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.11
-    CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}" part_pbt_swimmer_best &
-    CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}" part_pbt_swimmer
+    local CHAIN_S="${CHAIN_S:-560}" RUN_LIMIT_S="${RUN_LIMIT_S:-480}"  # seen by both parts (bash scopes locals dynamically)
+    part_pbt_swimmer_best &
+    part_pbt_swimmer
     wait
 }
 
