@@ -1,11 +1,32 @@
-"""ddpg-jax: a pure-JAX, end-to-end compiled DDPG trainer for populations of agents."""
+"""ddpg-jax: a pure-JAX, end-to-end compiled DDPG trainer for populations of agents.
 
-from ddpg_jax.config import Config, ConfigError, HParams
-from ddpg_jax.pbt import PBT, Perturb, Resample, Schedule
-from ddpg_jax.population import Population, make_population
-from ddpg_jax.train import Trainer, make_train, member_keys
+The public names load on first use (PEP 562), so ``python -m ddpg_jax.run --distributed``
+can join a cluster before any module that touches a JAX backend is imported.
+"""
+
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
 
-__all__ = ["PBT", "Config", "ConfigError", "HParams", "Perturb", "Population", "Resample", "Schedule", "Trainer", "make_population",
-           "make_train", "member_keys"]
+_EXPORTS = {
+    "Config": "ddpg_jax.config", "ConfigError": "ddpg_jax.config", "HParams": "ddpg_jax.config",
+    "PBT": "ddpg_jax.pbt", "Perturb": "ddpg_jax.pbt", "Resample": "ddpg_jax.pbt", "Schedule": "ddpg_jax.pbt",
+    "Population": "ddpg_jax.population", "make_population": "ddpg_jax.population",
+    "Trainer": "ddpg_jax.train", "make_train": "ddpg_jax.train", "member_keys": "ddpg_jax.train",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value  # once loaded, an ordinary attribute
+        return value
+    raise AttributeError(f"module 'ddpg_jax' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_EXPORTS])

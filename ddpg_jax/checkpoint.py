@@ -222,10 +222,17 @@ def save_params(run_dir: str | os.PathLike, params: Mapping[str, Any]) -> Path:
     import orbax.checkpoint as ocp  # deferred: orbax is slow to import and only needed here
 
     path = (Path(run_dir) / PARAMS_DIR).absolute()
-    with ocp.StandardCheckpointer() as checkpointer:  # closed once written: no thread or event loop outlives it
+    with ocp.StandardCheckpointer(multiprocessing_options=_this_process_alone(ocp)) as checkpointer:  # closed once written
         checkpointer.save(path, jax.tree.map(np.asarray, dict(params)), force=True)
         checkpointer.wait_until_finished()
     return path
+
+
+def _this_process_alone(ocp):
+    """orbax's options for a checkpoint that this process reads or writes alone: in a multi-process run only process 0
+    writes ``params/`` (the arrays are on its host already), and orbax must not wait for the others at its barriers."""
+    me = jax.process_index()
+    return ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})
 
 
 def load_params(run_dir: str | os.PathLike) -> dict:
@@ -242,7 +249,7 @@ def load_params(run_dir: str | os.PathLike) -> dict:
     if not path.is_dir():
         raise FileNotFoundError(f"no saved parameters at {path}")
     try:
-        with ocp.StandardCheckpointer() as checkpointer:  # closed however it ends: its threads and event loop go with it
+        with ocp.StandardCheckpointer(multiprocessing_options=_this_process_alone(ocp)) as checkpointer:  # closed however it ends
             return checkpointer.restore(path)
     except Exception as e:  # orbax and tensorstore raise many kinds (ValueError, OSError, JSON and Unicode errors, ...)
         _ignore_abandoned_reads(path)

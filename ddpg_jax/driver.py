@@ -46,7 +46,8 @@ from ddpg_jax import pbt as pbt_lib
 from ddpg_jax import renamed
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config, HParams
 from ddpg_jax.population import Population
-from ddpg_jax.sharding import is_writer, make_mesh, pad_members, shard_trainer, to_host
+from ddpg_jax.cluster import is_writer, to_host
+from ddpg_jax.sharding import make_mesh, pad_members, shard_trainer
 from ddpg_jax.train import ChunkMetrics, Trainer, make_train, member_keys
 
 ProgressFn = Callable[[int, Mapping[str, Any]], None]
@@ -289,15 +290,20 @@ class _Position:
     live: dict | None = None  # the slice in progress' real members' hyperparameters now (field -> [n] float32), if they change
 
 
-def _save(directory, position: _Position, fingerprint: dict, num_slices: int, num_chunks: int, n_real: int,
+def _state_on_host(position: _Position, n_real: int):
+    """The slice's state in host memory, real members only (the padding depends on the device count, which may differ
+    when the run resumes). Every process of a multi-process run calls it: gathering the members is a collective."""
+    if position.state is None:
+        return None
+    real = to_host(position.state)
+    return real._replace(members=jax.tree.map(lambda x: x[:n_real], real.members))
+
+
+def _save(directory, position: _Position, state_on_host, fingerprint: dict, num_slices: int, num_chunks: int,
           timings: dict) -> None:
     arrays = position.records.to_arrays()
-    if position.state is not None:
-        # Only the real members: the padding depends on the device count, which may
-        # differ when the run resumes.
-        real = to_host(position.state)
-        real = real._replace(members=jax.tree.map(lambda x: x[:n_real], real.members))
-        arrays.update(ckpt.flatten_tree("state", real))
+    if state_on_host is not None:
+        arrays.update(ckpt.flatten_tree("state", state_on_host))
     if position.done_params:
         arrays.update(ckpt.flatten_tree("params", _concat_params(position.done_params)))
     if position.state is not None and position.live is not None:
@@ -680,10 +686,14 @@ class _ChunkLoop:
         return self.position.chunks_done == 0 or chunks_done_in_run % self.checkpoint_every == 0
 
     def _checkpoint(self, n_real: int) -> None:
+        if self.checkpoint_dir is None and jax.process_count() == 1:
+            return
+        started = time.perf_counter()
+        state = _state_on_host(self.position, n_real)  # on every process, the writer's or not
         if self.checkpoint_dir is not None:
-            started = time.perf_counter()
-            _save(self.checkpoint_dir, self.position, self.fingerprint, len(self.slices), self.config.num_chunks, n_real, self.timings.so_far())
-            self.timings.add("checkpoint", started)
+            _save(self.checkpoint_dir, self.position, state, self.fingerprint, len(self.slices), self.config.num_chunks,
+                  self.timings.so_far())
+        self.timings.add("checkpoint", started)
 
     def _report(self, progress_fn: ProgressFn, rows: dict, slice_index: int, n_real: int, chunks_done: int, seconds: float) -> None:
         started = time.perf_counter()

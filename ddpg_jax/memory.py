@@ -250,13 +250,24 @@ def plan_for_devices(members: int, trainer, limit: int | None = None, requested:
 
     Raises :class:`DoesNotFit` as :func:`plan` does."""
     devices = jax.devices()
-    chosen = plan(members, member_estimate(trainer), device_budget(devices, limit), len(devices), requested)
-    if jax.process_count() > 1:  # every host must run the same slices: process 0's plan
-        from jax.experimental import multihost_utils
+    budget = device_budget(devices, limit)
+    if jax.process_count() > 1:  # every process must run the same slices: planned for the one with the least memory
+        budget = _smallest_budget(budget)
+    return plan(members, member_estimate(trainer), budget, len(devices), requested)
 
-        agreed = int(multihost_utils.broadcast_one_to_all(np.int64(chosen.members_per_slice)))
-        chosen = dataclasses.replace(chosen, members_per_slice=agreed)
-    return chosen
+
+def _smallest_budget(mine: Budget | None) -> Budget | None:
+    """The least of every process's budget, the same on every process, naming the process it is from."""
+    from ddpg_jax import cluster
+
+    each = cluster.gather_int(-1 if mine is None else mine.per_device)
+    known = [(b, k) for k, b in enumerate(each) if b >= 0]
+    if not known:
+        return None
+    least, process = min(known)
+    if mine is not None and least == mine.per_device and process == jax.process_index():
+        return Budget(least, f"{mine.source}, on process {process}, the least of {len(each)} processes")
+    return Budget(least, f"process {process}'s memory, the least of {len(each)} processes")
 
 
 def resume_warning(members: int, members_per_slice: int, trainer) -> str | None:

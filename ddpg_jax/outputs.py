@@ -96,6 +96,7 @@ def environment_info() -> dict:
         "platform": platform.platform(),
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
+        "processes": jax.process_count(),
     }
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import envs
-from ddpg_jax import checkpoint, outputs, pbt, renamed, sharding
+from ddpg_jax import checkpoint, cluster, outputs, pbt, renamed
 from ddpg_jax.config import Config, ConfigError
 from ddpg_jax.population import Population, make_population, population_size
 
@@ -164,5 +164,5 @@ def resumed_elsewhere(record: Mapping) -> bool:
 
 def write_record(run_dir: str | Path, record: Mapping) -> None:
     """Write config.json atomically; in a multi-host run only process 0 writes, the others only compute."""
-    if sharding.is_writer():
+    if cluster.is_writer():
         checkpoint.write_json_atomic(Path(run_dir) / CONFIG_FILE, record)

@@ -8,13 +8,12 @@ A population whose size does not divide the device count is padded (``pad_member
 with copies of its last member, and the padding is dropped from results by the caller
 (``Population.size`` is the real size).
 
-Multi-host: call :func:`initialize_distributed` first (``python -m ddpg_jax.run
---distributed``); ``jax.devices()`` then spans every host and the same code runs.
+Multi-process: once every process has joined the cluster (:mod:`ddpg_jax.cluster`,
+``python -m ddpg_jax.run --distributed``), ``jax.devices()`` spans every process and the
+same code runs.
 """
 
 from __future__ import annotations
-
-import os
 
 import jax
 import numpy as np
@@ -77,33 +76,3 @@ def shard_trainer(trainer: Trainer, mesh: Mesh) -> Trainer:
         chunk=jax.jit(chunk, donate_argnums=0),
         train=jax.jit(train),
     )
-
-
-def initialize_distributed(coordinator_address: str | None = None, num_processes: int | None = None,
-                           process_id: int | None = None) -> None:
-    """Join a multi-host run: explicit arguments, or detected from SLURM / the environment.
-
-    With no arguments, ``jax.distributed.initialize`` detects SLURM, Open MPI and Cloud TPU
-    clusters; ``DDPG_JAX_COORDINATOR``, ``DDPG_JAX_NUM_PROCESSES`` and ``DDPG_JAX_PROCESS_ID``
-    set the three values explicitly.
-    """
-    coordinator_address = coordinator_address or os.environ.get("DDPG_JAX_COORDINATOR")
-    if num_processes is None and "DDPG_JAX_NUM_PROCESSES" in os.environ:
-        num_processes = int(os.environ["DDPG_JAX_NUM_PROCESSES"])
-    if process_id is None and "DDPG_JAX_PROCESS_ID" in os.environ:
-        process_id = int(os.environ["DDPG_JAX_PROCESS_ID"])
-    jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id)
-
-
-def to_host(tree):
-    """Device arrays as numpy on this host; in a multi-host run, gathered from every host."""
-    if jax.process_count() == 1:
-        return jax.device_get(tree)
-    from jax.experimental import multihost_utils
-
-    return multihost_utils.process_allgather(tree, tiled=True)
-
-
-def is_writer() -> bool:
-    """Only process 0 writes the run directory and checkpoints in a multi-host run."""
-    return jax.process_index() == 0

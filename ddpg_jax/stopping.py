@@ -5,6 +5,8 @@ kill a job. While a :class:`StopAtChunkBoundary` is active, the first SIGTERM as
 to stop at the next chunk boundary, with a checkpoint, as a time limit does; a second
 SIGTERM stops it at once, as Ctrl-C does (at the last checkpoint). The object is the
 driver's ``stop_fn`` (:func:`ddpg_jax.driver.run_population`), asked after every chunk.
+In a run over several processes each asks ``agree`` (:func:`ddpg_jax.cluster.any_process`),
+so that a SIGTERM or a time limit seen by any process stops every one after the same chunk.
 """
 
 from __future__ import annotations
@@ -12,24 +14,33 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from typing import Callable
 
 
 class StopAtChunkBoundary:
     """``stop_fn`` for the driver: True once SIGTERM arrived (while active) or ``time_limit`` seconds have passed."""
 
-    def __init__(self, time_limit: float | None = None, catch_sigterm: bool = True):
+    def __init__(self, time_limit: float | None = None, catch_sigterm: bool = True, agree: Callable[[bool], bool] = bool):
         self.deadline = None if time_limit is None else time.monotonic() + time_limit
         self.catch_sigterm, self.sigterm, self._previous = catch_sigterm, False, None
+        self.agree, self.by_another_process = agree, False
 
     def __call__(self) -> bool:
-        return self.sigterm or self.past_deadline()
+        here = self.sigterm or self.past_deadline()
+        stop = self.agree(here)
+        self.by_another_process = stop and not here
+        return stop
 
     def past_deadline(self) -> bool:
         return self.deadline is not None and time.monotonic() > self.deadline
 
     def reason(self) -> str:
         """Why a run that ended with ``KeyboardInterrupt`` stopped, for its last line."""
-        return "stopped by SIGTERM" if self.sigterm else "stopped at --time-limit" if self.past_deadline() else "interrupted"
+        if self.sigterm:
+            return "stopped by SIGTERM"
+        if self.past_deadline():
+            return "stopped at --time-limit"
+        return "stopped with another process of the run" if self.by_another_process else "interrupted"
 
     def _handle(self, signum, frame):
         if self.sigterm:

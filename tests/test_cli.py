@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, config_file, driver, memory, outputs, progress, run
+from ddpg_jax import checkpoint, cli, config_file, driver, memory, outputs, progress
 from ddpg_jax.config import FIELDS
 from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
@@ -55,7 +55,7 @@ def agent_steps_trained_after(chunks_done: int) -> int:
 
 def fails(argv, capsys, expected: str) -> str:
     """Run ``main(argv)``; assert exit 2 and one ``error:`` line containing ``expected``."""
-    assert run.main([str(a) for a in argv]) == 2
+    assert cli.main([str(a) for a in argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert expected in err, err
@@ -291,9 +291,9 @@ def test_force_matches_names_whole(tmp_path, capsys, foreign):
 
 # The command line in a process that, when it is root's, becomes nobody once its modules are imported (permissions do
 # not bind root; and nobody may not read the interpreter's own files under /root, so it could not start as nobody).
-AS_NOBODY = ("import os, sys; from ddpg_jax import run\n"
+AS_NOBODY = ("import os, sys; from ddpg_jax import cli\n"
              "if os.geteuid() == 0:\n    os.setgid(65534); os.setuid(65534)\n"
-             "sys.exit(run.main(sys.argv[1:]))")
+             "sys.exit(cli.main(sys.argv[1:]))")
 
 
 def test_force_on_a_folder_it_may_not_change_is_one_line_and_deletes_nothing():
@@ -349,7 +349,7 @@ def test_a_refused_resume_writes_nothing(tmp_path, capsys):
     """A checkpoint of another run (other seeds) is refused after the lock is taken: config.json gets no "resumed" entry."""
     run_dir = fake_run_dir(tmp_path / "run")
     (run_dir / "summary.csv").unlink()
-    spec, _ = run.read_run_dir(run_dir)
+    spec, _ = cli.read_run_dir(run_dir)
     population = spec.population()
     meta = {**driver.run_fingerprint(spec.config, population, 3), "seeds": [9] * population.size,
             "slice": 0, "chunks_done": 1, "num_slices": 3, "num_chunks": 3, "saved_at": "earlier"}
@@ -414,7 +414,7 @@ def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_
     """A million members (4 combinations x 250,000 seeds) of TINY: sliced to what fits, its config.json a few KB."""
     out = tmp_path / "out"
     argv = [str(write_config(tmp_path)), "--seeds", "250000", "--set", "members_per_slice=0", "--out", str(out), "--memory-limit", "2GiB"]
-    plan = run.prepare(run.build_parser().parse_args(argv), argv)
+    plan = cli.prepare(cli.build_parser().parse_args(argv), argv)
     per_member = memory.member_estimate(plan.trainer).total
     budget = 2 * 2**30
     chosen = plan.spec.config.members_per_slice
@@ -429,8 +429,8 @@ def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_
 def test_a_population_too_large_for_the_host_is_one_line_before_any_array_is_built(tmp_path):
     """A billion members: planned and refused from the counts alone. In a process whose heap is limited to 3 GiB,
     building the population first (8 GB of seeds alone) would end in a MemoryError traceback."""
-    limited = ("import resource, sys; resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, 3 << 30)); from ddpg_jax import run; "
-               "sys.exit(run.main(sys.argv[1:]))")
+    limited = ("import resource, sys; resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, 3 << 30)); from ddpg_jax import cli; "
+               "sys.exit(cli.main(sys.argv[1:]))")
     out = tmp_path / "out"
     one_combination = write_config(tmp_path, "from ddpg_jax import Config\nconfig = Config(total_steps=3000, eval_every=1000)\n")
     done = subprocess.run([sys.executable, "-c", limited, str(one_combination), "--seeds", "1000000000", "--out", str(out)],
@@ -461,7 +461,7 @@ def finished_run(tmp_path_factory):
     """One complete CLI run of the tiny config (8 members in 3 slices, 3 chunks each)."""
     base = tmp_path_factory.mktemp("cli")
     out = base / "run"
-    assert run.main([str(write_config(base)), "--out", str(out), "--quiet"]) == 0
+    assert cli.main([str(write_config(base)), "--out", str(out), "--quiet"]) == 0
     return out
 
 
@@ -516,13 +516,13 @@ def test_interrupt_then_resume_equals_the_uninterrupted_run(tmp_path, capsys, mo
 
     out = tmp_path / "run"
     with monkeypatch.context() as patch:
-        patch.setattr(run, "ProgressBar", CtrlCAfterFourChunks)  # the name the command line draws its bar with
-        assert run.main([str(write_config(tmp_path)), "--out", str(out)]) == 130
+        patch.setattr(cli, "ProgressBar", CtrlCAfterFourChunks)  # the name the command line draws its bar with
+        assert cli.main([str(write_config(tmp_path)), "--out", str(out)]) == 130
     err = capsys.readouterr().err
     assert "4 of 9 chunks checkpointed" in err and f"--resume {out}" in err
     assert (out / checkpoint.CHECKPOINT_FILE).exists() and not (out / "summary.csv").exists()
 
-    assert run.main(["--resume", str(out)]) == 0
+    assert cli.main(["--resume", str(out)]) == 0
     captured = capsys.readouterr()
     assert "resuming 8 members" in captured.err and "| final eval return |" in captured.out
     assert "warning" not in captured.err  # same versions and devices as the interrupted run
@@ -544,12 +544,12 @@ def test_a_population_larger_than_the_device_is_sliced_automatically(tmp_path, c
     room = int(3.5 * memory.member_estimate(make_train(config_file.load_config_file(config).config)).total)
     out = tmp_path / "run"
     argv = [str(config), "--out", str(out), "--set", "members_per_slice=0", "--memory-limit", str(room)]
-    assert run.main([*argv, "--time-limit", "1e-6"]) == 130  # stopped after its first chunk, with a checkpoint
+    assert cli.main([*argv, "--time-limit", "1e-6"]) == 130  # stopped after its first chunk, with a checkpoint
     err = capsys.readouterr().err
     assert "8 members do not fit in" in err and "3 slices of 3 (members_per_slice=3)" in err and "slice 1/3" in err
     record = json.loads((out / "config.json").read_text())
     assert record["config"]["members_per_slice"] == 3 and record["memory_plan"]["requested_members_per_slice"] == 0
-    assert run.main(["--resume", str(out)]) == 0
+    assert cli.main(["--resume", str(out)]) == 0
     for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
     jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
@@ -577,7 +577,7 @@ def test_sigterm_stops_at_the_next_chunk_boundary_and_the_resume_is_bit_identica
     assert stopped and int(stopped.group(1)) >= 2, err  # it finished the chunk it was in, not only the one before
     assert (out / checkpoint.CHECKPOINT_FILE).exists() and not (out / "summary.csv").exists()
 
-    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["--resume", str(out), "--quiet"]) == 0
     for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
     jax.tree.map(np.testing.assert_array_equal, checkpoint.load_params(out), checkpoint.load_params(finished_run))
@@ -588,10 +588,10 @@ def test_sigterm_stops_at_the_next_chunk_boundary_and_the_resume_is_bit_identica
 def test_a_time_limit_stops_at_a_chunk_boundary_with_a_checkpoint(tmp_path, capsys, finished_run):
     out = tmp_path / "run"
     # Past the limit after the first chunk: that chunk is checkpointed although the cadence says every 5.
-    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--checkpoint-every", "5"]) == 130
+    assert cli.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--checkpoint-every", "5"]) == 130
     err = capsys.readouterr().err
     assert "1 of 9 chunks checkpointed" in err and f"--resume {out}" in err
-    assert run.main(["--resume", str(out)]) == 0
+    assert cli.main(["--resume", str(out)]) == 0
     trained = json.loads((out / "timings.json").read_text())["agent_steps_trained"]
     assert trained == agent_steps_trained_after(1)  # it did not start over
     for name in ("episodes.csv", "eval.csv", "summary.csv"):
@@ -608,7 +608,7 @@ def test_a_run_stopped_under_old_field_names_resumes_to_the_uninterrupted_result
     """config.json and the checkpoint of a run stopped by an older version say members_per_chunk=3: --resume reads both
     under members_per_slice (else the checkpoint would belong to "another run") and ends as the uninterrupted run."""
     out = tmp_path / "run"
-    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--quiet"]) == 130
+    assert cli.main([str(write_config(tmp_path)), "--out", str(out), "--time-limit", "1e-6", "--quiet"]) == 130
     record = json.loads((out / "config.json").read_text())
     record["config"] = _under_old_names(record["config"])
     record["memory_plan"] = {k.replace("members_per_slice", "members_per_chunk"): v for k, v in record["memory_plan"].items()}
@@ -619,7 +619,7 @@ def test_a_run_stopped_under_old_field_names_resumes_to_the_uninterrupted_result
     assert record["config"]["members_per_chunk"] == meta["config"]["members_per_chunk"] == 3 and "members_per_slice" not in json.dumps(meta)
     capsys.readouterr()
 
-    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["--resume", str(out), "--quiet"]) == 0
     assert "error" not in capsys.readouterr().err
     for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "summary.md"):
         assert (out / name).read_text() == (finished_run / name).read_text(), name
@@ -635,7 +635,7 @@ def test_force_replaces_a_run_and_a_corrupt_checkpoint_is_an_error(tmp_path, cap
     out.mkdir()
     (out / "config.json").write_text('{"an": "older run"}')
     (out / "summary.csv").write_text("stale")
-    assert run.main([str(write_config(tmp_path)), "--out", str(out), "--force", "--time-limit", "1e-6"]) == 130
+    assert cli.main([str(write_config(tmp_path)), "--out", str(out), "--force", "--time-limit", "1e-6"]) == 130
     assert not (out / "summary.csv").exists()  # the older run is gone, not mixed with the new one
     assert json.loads((out / "config.json").read_text())["config"]["total_steps"] == 3000
     (out / checkpoint.CHECKPOINT_FILE).write_bytes(b"PK\x03\x04 not a whole archive")
@@ -651,7 +651,7 @@ def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_pa
     "Untouched" is measured against the same population with a sane value in its place:
     one program shape, so members 0 and 1 must agree to the bit, NaNs next to them or not."""
     absurd, sane = tmp_path / "absurd", tmp_path / "sane"
-    assert run.main([str(write_config(tmp_path, REWARD_SCALES % "1e30", "a.py")), "--out", str(absurd)]) == run.EXIT_DIVERGED
+    assert cli.main([str(write_config(tmp_path, REWARD_SCALES % "1e30", "a.py")), "--out", str(absurd)]) == cli.EXIT_DIVERGED
     captured = capsys.readouterr()
     last = captured.err.strip().splitlines()[-1]
     assert last.startswith("warning: 2 of 4 members diverged") and "reward_scale=1e+30: 2 of 2 seeds from step " in last, last
@@ -664,7 +664,7 @@ def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_pa
     assert divergence["member"].tolist() == [2, 3] and (divergence["reward_scale"] == 1e30).all()
     assert divergence["step"].tolist() == [128, 128]  # the first update (learning_starts): its critic loss is inf
 
-    assert run.main([str(write_config(tmp_path, REWARD_SCALES % "2.0", "s.py")), "--out", str(sane), "--quiet"]) == 0
+    assert cli.main([str(write_config(tmp_path, REWARD_SCALES % "2.0", "s.py")), "--out", str(sane), "--quiet"]) == 0
     assert "diverged" not in capsys.readouterr().err and pd.read_csv(sane / "divergence.csv").empty
     for name in ("eval.csv", "episodes.csv", "losses.csv"):
         a, b = (pd.read_csv(d / name) for d in (absurd, sane))
@@ -680,7 +680,7 @@ def test_a_td3_run_reports_only_its_diverging_members(tmp_path, capsys):
     there; the others train on, and the summary's metric columns are TD3's."""
     out = tmp_path / "td3"
     argv = [str(write_config(tmp_path, REWARD_SCALES % "1e30")), "--set", "algorithm=td3", "--out", str(out), "--quiet"]
-    assert run.main(argv) == run.EXIT_DIVERGED
+    assert cli.main(argv) == cli.EXIT_DIVERGED
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("warning: 2 of 4 members diverged")
     divergence = pd.read_csv(out / "divergence.csv")
     assert divergence["member"].tolist() == [2, 3] and divergence["step"].tolist() == [128, 128]
@@ -759,5 +759,5 @@ def test_compare_draws_runs_side_by_side_and_refuses_an_unfinished_one(finished_
 def test_the_drivers_resume_warning_is_one_line(capsys):
     from ddpg_jax import driver
 
-    run._one_line_for_ours("the checkpoint predates the metric(s) losses.q_max", driver.ResumeWarning, "driver.py", 1)
+    cli._one_line_for_ours("the checkpoint predates the metric(s) losses.q_max", driver.ResumeWarning, "driver.py", 1)
     assert capsys.readouterr().err == "warning: the checkpoint predates the metric(s) losses.q_max\n"

@@ -18,7 +18,7 @@ from flax import struct
 from gymnax.environments import environment, spaces
 
 import envs
-from ddpg_jax import Config, ConfigError, evaluate, outputs, render, run
+from ddpg_jax import Config, ConfigError, evaluate, outputs, render, cli
 
 GOAL = 0.5  # the point moves by 0.1 * action per step; the reward is minus its distance to the goal
 
@@ -119,7 +119,7 @@ def test_unregistered_names_are_refused_with_the_known_ones():
 def test_a_registered_toy_environment_trains_evaluates_and_renders(point_registered, tmp_path, capsys):
     (tmp_path / "cfg.py").write_text(CONFIG)
     out = tmp_path / "run"
-    assert run.main([str(tmp_path / "cfg.py"), "--out", str(out), "--quiet", "--no-compile-cache"]) == 0
+    assert cli.main([str(tmp_path / "cfg.py"), "--out", str(out), "--quiet", "--no-compile-cache"]) == 0
     assert json.loads((out / "config.json").read_text())["solve_threshold"] == -1.0  # the entry's threshold
     assert "reached -1 at some evaluation" in (out / "summary.md").read_text()
     evals = pd.read_csv(out / "eval.csv")

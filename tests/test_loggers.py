@@ -17,7 +17,7 @@ import pandas as pd
 import pytest
 
 import wandb_files
-from ddpg_jax import Config, loggers, make_population, run
+from ddpg_jax import Config, loggers, make_population, cli
 from ddpg_jax.run_dir import foreign_paths
 from ddpg_jax.outputs import bootstrap_mean_ci
 
@@ -78,7 +78,7 @@ def logged_run(tmp_path_factory):
                             "WANDB_CONFIG_DIR": str(root / "wandb-config"), "WANDB_CACHE_DIR": str(root / "wandb-cache"),
                             "WANDB_DATA_DIR": str(root / "wandb-data")}.items():
             patch.setenv(name, value)
-        assert run.main([str(root / "cfg.py"), "--out", str(out), "--quiet", "--log", "tensorboard", "--log", "wandb"]) == 0
+        assert cli.main([str(root / "cfg.py"), "--out", str(out), "--quiet", "--log", "tensorboard", "--log", "wandb"]) == 0
     return out
 
 
@@ -142,7 +142,7 @@ def test_force_replaces_a_run_that_logged(logged_run, tmp_path, capsys):
     copy = tmp_path / "run"
     shutil.copytree(logged_run, copy, symlinks=True)  # the module's run stays as the other tests read it
     (tmp_path / "cfg.py").write_text(CONFIG)
-    assert run.main([str(tmp_path / "cfg.py"), "--out", str(copy), "--force", "--quiet", "--log", "tensorboard"]) == 0
+    assert cli.main([str(tmp_path / "cfg.py"), "--out", str(copy), "--force", "--quiet", "--log", "tensorboard"]) == 0
     assert "error" not in capsys.readouterr().err
     assert "wandb" not in {p.name for p in copy.iterdir()}  # replaced: this run logged to TensorBoard only
     assert glob.glob(str(copy / "tensorboard" / "events.out.tfevents.*"))
@@ -152,22 +152,22 @@ def test_force_replaces_a_run_that_logged(logged_run, tmp_path, capsys):
 def test_a_missing_backend_is_one_error_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(loggers.BACKENDS, "wandb", "no_such_module_for_this_test")
     (tmp_path / "cfg.py").write_text(CONFIG)
-    assert run.main([str(tmp_path / "cfg.py"), "--out", str(tmp_path / "run"), "--log", "wandb"]) == 2
+    assert cli.main([str(tmp_path / "cfg.py"), "--out", str(tmp_path / "run"), "--log", "wandb"]) == 2
     err = capsys.readouterr().err
     assert err == "error: --log wandb needs no_such_module_for_this_test: pip install \"ddpg-jax[wandb]\"\n"
     assert not (tmp_path / "run").exists()
 
 
 def test_the_log_choice_is_the_runs_and_a_resume_keeps_it_unless_told():
-    assert run.log_choice(["tensorboard"], None) == {"backends": ["tensorboard"]}
-    first = run.log_choice(["wandb", "tensorboard", "wandb"], None)
+    assert cli.log_choice(["tensorboard"], None) == {"backends": ["tensorboard"]}
+    first = cli.log_choice(["wandb", "tensorboard", "wandb"], None)
     assert first["backends"] == ["wandb", "tensorboard"] and len(first["wandb_run_id"]) == 8
-    assert run.log_choice([], first) == first  # --resume without --log: as the run did, the same W&B run
-    assert run.log_choice(["none"], first) == {"backends": [], "wandb_run_id": first["wandb_run_id"]}  # stopped; the id stays
-    assert run.log_choice(["wandb"], {"backends": [], "wandb_run_id": first["wandb_run_id"]}) == {**first, "backends": ["wandb"]}
-    assert run.log_choice([], None) == {"backends": []}
-    with pytest.raises(run.UsageError, match="--log none cannot be combined with --log tensorboard"):
-        run.log_choice(["none", "tensorboard"], None)
+    assert cli.log_choice([], first) == first  # --resume without --log: as the run did, the same W&B run
+    assert cli.log_choice(["none"], first) == {"backends": [], "wandb_run_id": first["wandb_run_id"]}  # stopped; the id stays
+    assert cli.log_choice(["wandb"], {"backends": [], "wandb_run_id": first["wandb_run_id"]}) == {**first, "backends": ["wandb"]}
+    assert cli.log_choice([], None) == {"backends": []}
+    with pytest.raises(cli.UsageError, match="--log none cannot be combined with --log tensorboard"):
+        cli.log_choice(["none", "tensorboard"], None)
 
 
 FOUR_CHUNKS = CONFIG.replace("total_steps=400", "total_steps=800")  # 4 members, 4 chunks: steps 200, 400, 600, 800
@@ -192,7 +192,7 @@ def _wandb_env(root) -> dict:
 def test_a_resume_continues_the_runs_logging_each_step_once(tmp_path, capsys, monkeypatch):
     """Ctrl-C after chunk 2 of 4 with --checkpoint-every 3 (no checkpoint yet): the hint keeps --log, the resume (given
     no --log) logs again, and chunks 1-2, logged twice, are each one step in the event files and in the W&B run."""
-    class CtrlCAfterTwoChunks(run.ProgressBar):
+    class CtrlCAfterTwoChunks(cli.ProgressBar):
         calls = 0
 
         def __call__(self, step, metrics):
@@ -205,15 +205,15 @@ def test_a_resume_continues_the_runs_logging_each_step_once(tmp_path, capsys, mo
     (tmp_path / "cfg.py").write_text(FOUR_CHUNKS)
     out = tmp_path / "run"
     with monkeypatch.context() as patch:
-        patch.setattr(run, "ProgressBar", CtrlCAfterTwoChunks)
+        patch.setattr(cli, "ProgressBar", CtrlCAfterTwoChunks)
         argv = [str(tmp_path / "cfg.py"), "--out", str(out), "--log", "tensorboard", "--log", "wandb", "--checkpoint-every", "3"]
-        assert run.main(argv) == 130
+        assert cli.main(argv) == 130
     err = capsys.readouterr().err
     assert f"continue with: python -m ddpg_jax.run --resume {out} (it logs to tensorboard and wandb again, each step once; add --log none to stop)" in err
     assert json.loads((out / "config.json").read_text())["log"]["backends"] == ["tensorboard", "wandb"]
     assert {tag: steps for tag, steps in _event_steps(out / "tensorboard").items()}["eval/return/mean"] == [200, 400]
 
-    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["--resume", str(out), "--quiet"]) == 0
     steps = _event_steps(out / "tensorboard")
     assert steps and all(s == STEPS for s in steps.values()), steps
     want = _expected_scalars(out)
@@ -239,7 +239,7 @@ def test_a_resume_continues_the_runs_logging_each_step_once(tmp_path, capsys, mo
 # A command line that SIGKILLs itself just before or just after the checkpoint written after chunk KILL_AT of the run.
 KILLED_AT_A_CHECKPOINT = """
 import os, signal, sys
-from ddpg_jax import checkpoint, run
+from ddpg_jax import checkpoint, cli
 kill_at, when = int(sys.argv[1]), sys.argv[2]
 save = checkpoint.save_checkpoint
 
@@ -252,7 +252,7 @@ def save_or_die(directory, arrays, meta):
     return save(directory, arrays, meta)
 
 checkpoint.save_checkpoint = save_or_die
-sys.exit(run.main(sys.argv[3:]))
+sys.exit(cli.main(sys.argv[3:]))
 """
 
 
@@ -270,7 +270,7 @@ def test_killed_anywhere_and_resumed_the_event_files_hold_each_step_once(tmp_pat
     killed = subprocess.run([sys.executable, "-c", KILLED_AT_A_CHECKPOINT, str(kill_at), when, str(tmp_path / "cfg.py"), "--out", str(out),
                              "--quiet", "--log", "tensorboard", "--checkpoint-every", str(every)], capture_output=True, text=True, timeout=600, env=env)
     assert killed.returncode == -signal.SIGKILL, killed.stderr
-    assert run.main(["--resume", str(out), "--quiet"]) == 0
+    assert cli.main(["--resume", str(out), "--quiet"]) == 0
     folders = [out / "tensorboard"] if members_per_slice == 0 else [out / "tensorboard" / f"slice_{k}" for k in (0, 1)]
     for folder in folders:
         steps = _event_steps(folder)

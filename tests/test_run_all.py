@@ -29,10 +29,10 @@ def test_every_experiment_file_exists():
 @pytest.mark.parametrize("name", sorted(run_all.EXPERIMENTS))
 def test_every_experiment_loads_with_its_arguments(name):
     """Each run's config file and its extra --set arguments make a valid population."""
-    from ddpg_jax import config_file, run
+    from ddpg_jax import config_file, cli
 
     file, extra = run_all.EXPERIMENTS[name]
-    args = run.build_parser().parse_args([str(ROOT / "experiments" / file), *extra])  # the CLI's own parsing
+    args = cli.build_parser().parse_args([str(ROOT / "experiments" / file), *extra])  # the CLI's own parsing
     spec = config_file.apply_overrides(config_file.load_config_file(args.config_file), config_file.parse_assignments(args.assignments), args.seeds)
     assert spec.seeds >= 8 and spec.population().size >= spec.seeds
 
@@ -60,9 +60,9 @@ def test_overrides_reach_new_runs_only(tmp_path, monkeypatch):
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "config.json").write_text("{}")
     assert not set(overrides) & set(run_all.command("x", tmp_path, overrides=overrides))
-    from ddpg_jax import config_file, run  # the CLI parses them as it parses its own
+    from ddpg_jax import config_file, cli  # the CLI parses them as it parses its own
 
-    args = run.build_parser().parse_args([str(ROOT / "experiments" / "fig10_swimmer_theta_sigma.py"), *overrides])
+    args = cli.build_parser().parse_args([str(ROOT / "experiments" / "fig10_swimmer_theta_sigma.py"), *overrides])
     spec = config_file.apply_overrides(config_file.load_config_file(args.config_file), config_file.parse_assignments(args.assignments), args.seeds)
     assert spec.seeds == 4 and spec.config.hidden_sizes == (64, 64)
 

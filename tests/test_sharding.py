@@ -124,22 +124,22 @@ def test_resume_on_a_different_number_of_devices(tmp_path):
 def test_initialize_distributed_reads_the_environment_and_arguments_win(monkeypatch):
     import jax
 
-    from ddpg_jax import sharding
+    from ddpg_jax import cluster
 
     seen = []
     monkeypatch.setattr(jax.distributed, "initialize", lambda **kw: seen.append(kw))
     monkeypatch.setenv("DDPG_JAX_COORDINATOR", "10.0.0.1:1234")
     monkeypatch.setenv("DDPG_JAX_NUM_PROCESSES", "4")
     monkeypatch.setenv("DDPG_JAX_PROCESS_ID", "2")
-    sharding.initialize_distributed()
-    sharding.initialize_distributed("10.0.0.9:99", num_processes=2, process_id=0)
+    cluster.initialize_distributed()
+    cluster.initialize_distributed("10.0.0.9:99", num_processes=2, process_id=0)
     for name in ("DDPG_JAX_COORDINATOR", "DDPG_JAX_NUM_PROCESSES", "DDPG_JAX_PROCESS_ID"):
         monkeypatch.delenv(name)
-    sharding.initialize_distributed()  # nothing set: jax detects SLURM / Open MPI / TPU itself
+    cluster.initialize_distributed()  # nothing set: jax detects SLURM / Open MPI / TPU itself
     assert seen == [
-        {"coordinator_address": "10.0.0.1:1234", "num_processes": 4, "process_id": 2},
-        {"coordinator_address": "10.0.0.9:99", "num_processes": 2, "process_id": 0},
-        {"coordinator_address": None, "num_processes": None, "process_id": None},
+        {"coordinator_address": "10.0.0.1:1234", "num_processes": 4, "process_id": 2, "initialization_timeout": 150},
+        {"coordinator_address": "10.0.0.9:99", "num_processes": 2, "process_id": 0, "initialization_timeout": 150},
+        {"coordinator_address": None, "num_processes": None, "process_id": None, "initialization_timeout": 150},
     ]
 
 
