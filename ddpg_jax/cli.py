@@ -163,7 +163,8 @@ ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 memory: members_per_slice = 0 trains as many members at once as fit the device (the plan is printed and kept in
 config.json); --memory-limit SIZE plans for devices of SIZE.
 
-exit status: 0 done; 2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
+exit status: 0 done; 1 with --distributed, another process of the run was lost (continue with --resume);
+2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
 parameters: a last warning line, summary.csv and divergence.csv say which; every result is written);
 130 stopped by Ctrl-C, SIGTERM or --time-limit, with a checkpoint (continue with --resume)."""
 
