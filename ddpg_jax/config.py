@@ -105,7 +105,7 @@ class Config:
 
     # ---- environment (static) ----
     env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id>, brax:<name>", _env_name)
-    physics: str = _static("auto", "the env's physics program where it has several; auto: the fastest correct one for the device (Swimmer-v5: closed_form, kernel, mjx)")
+    physics: str = _static("auto", "the env's physics program where it has several; auto: the fastest correct one here (Swimmer-v5: closed_form, kernel, mjx, mjx_warp)")
     num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
     max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
 

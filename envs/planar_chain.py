@@ -698,7 +698,11 @@ def kernel_unavailable_reason(device=None) -> str | None:
 
 def kernel_compile_failure(chain: PlanarChain, n_steps: int) -> str | None:
     """Compile and run :func:`step_kernel` once on a few random states: None if it gives
-    :func:`step`'s result (float32 round-off), else why not, in one line."""
+    :func:`step`'s result (float32 round-off), else why not, in one line.
+
+    The reference is :func:`step` on the CPU backend (its loops compile in a second or two
+    there), not on the GPU, where XLA's compile of the straight-line program is what the
+    kernel exists to avoid."""
     rng = np.random.default_rng(0)
     q, v = (jnp.asarray(rng.uniform(-0.5, 0.5, (3, n)), jnp.float32) for n in (chain.nq, chain.nq))
     u = jnp.asarray(rng.uniform(-1, 1, (3, len(chain.actuator_dof))), jnp.float32)
@@ -707,7 +711,9 @@ def kernel_compile_failure(chain: PlanarChain, n_steps: int) -> str | None:
     except Exception as error:  # whatever Triton or the lowering raises: the XLA program still works
         first_line = (str(error).strip().splitlines() or [""])[0][:200]
         return f"the kernel failed to compile ({type(error).__name__}: {first_line})"
-    want = jax.jit(lambda q, v, u: step(chain, q, v, u, n_steps, unroll=False))(q, v, u)
+    cpu = jax.devices("cpu")[0]
+    on_cpu = [jax.device_put(np.asarray(x), cpu) for x in (q, v, u)]
+    want = jax.jit(lambda q, v, u: step(chain, q, v, u, n_steps, unroll=False))(*on_cpu)
     for name, a, b in zip(("qpos", "qvel"), got, want):
         a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
         if not np.all(np.isfinite(a)) or np.max(np.abs(a - b)) > 1e-3 * (1.0 + np.max(np.abs(b))):

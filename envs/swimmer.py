@@ -30,10 +30,10 @@ everything else (reset, reward, observation, info, the gymnax and Brax faces) is
 * ``"kernel"``: the same closed form, the same state, as one Pallas (Triton) kernel per
   env step (:func:`envs.planar_chain.step_kernel`): for NVIDIA GPUs of compute capability
   8.0 or newer.
-* ``"auto"`` (the default): the XLA closed form; on a GPU, once :data:`KERNEL_BY_DEFAULT`
-  is switched on (after the kernel is timed there), the kernel where it compiles and
-  matches the XLA program (:func:`resolve_physics`; a GPU that cannot run it gets one
-  warning).
+* ``"auto"`` (the default): on a GPU the kernel, where it compiles and matches the closed
+  form (checked on the CPU); where it cannot run, MuJoCo Warp if ``warp-lang`` is
+  installed, else the XLA closed form, with one warning line (:func:`resolve_physics`).
+  Anywhere else the XLA closed form.
 * ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
   is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
   ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
@@ -42,6 +42,13 @@ everything else (reset, reward, observation, info, the gymnax and Brax faces) is
   ``geom_fluid`` and always uses the inertia box, so :func:`validate_model` refuses a geom
   with ``fluidshape="ellipsoid"``, and a model whose integrator is not RK4. It is pinned
   to MJX's JAX backend (``impl="jax"``), which the parity tests cover.
+* ``"mjx_warp"``: the same MJX calls on MuJoCo Warp (``impl="warp"``; ``pip install
+  "ddpg-jax[warp]"``), NVIDIA's engine for MuJoCo models on GPUs (compute capability 7.5
+  and newer), which also runs on a CPU. It differs from C MuJoCo in three ways: float32
+  only (under ``jax_enable_x64`` too), a solver tolerance clamped to at least 1e-6 (C
+  MuJoCo's default is 1e-8), and on a GPU its reductions are not deterministic unless
+  ``opt.deterministic`` is set (MuJoCo 4.2+). The Swimmer has no contacts, so its
+  constraint rows are the two joint limits (``njmax``).
 
 ``tests/test_swimmer.py`` checks both against CPU ``mujoco.mj_step`` and
 ``gymnasium.make("Swimmer-v5")`` in float64, and measures their float32 drift side by side;
@@ -67,6 +74,7 @@ type mismatch``).
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any
 
@@ -88,43 +96,83 @@ with without_optional_backend_noise():
 DEFAULT_XML = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "swimmer.xml")
 """Path of the vendored, unmodified Gymnasium ``swimmer.xml``."""
 
-PHYSICS = ("closed_form", "mjx")
+PHYSICS = ("closed_form", "mjx", "mjx_warp")
 """The engines a :class:`Swimmer` can step with (see the module docstring)."""
 
-PHYSICS_CHOICES = ("auto", "closed_form", "kernel", "mjx")
+PHYSICS_CHOICES = ("auto", "closed_form", "kernel", "mjx", "mjx_warp")
 """What ``Swimmer(physics=...)`` takes: an engine, the closed form's one-kernel program, or ``auto``."""
 
-
-KERNEL_BY_DEFAULT = False
-"""Whether ``physics="auto"`` runs the one-kernel Swimmer on a GPU. Off until a card has shown it
-fast: it has compiled and matched the XLA program only in tests (Pallas' interpreter, and its
-lowering for CUDA), never timed on a GPU (``benchmarks/RESULTS.md``), and until then the XLA
-closed form, measured, is the GPU default. Everything ``auto`` does with it on (the probe,
-the fallbacks with their warnings) is tested with it switched on."""
+MJX_IMPL = {"mjx": "jax", "mjx_warp": "warp"}
+"""The MJX backend (``impl``) of each MJX physics."""
 
 
 class PhysicsFallbackWarning(EnvWarning):
-    """``physics="auto"`` on a GPU where the one-kernel Swimmer cannot run: the XLA closed form steps instead."""
+    """``physics="auto"`` on a GPU where the one-kernel Swimmer cannot run: MuJoCo Warp or the XLA closed form steps instead."""
 
 
 _AUTO_CHOICES: dict = {}  # (device, chain, frame_skip) -> (physics, reason): probed once per process
 
 
-def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
-    """The program ``physics`` names on ``device`` (JAX's first by default): ``closed_form``, ``kernel`` or ``mjx``.
+def warp_unavailable_reason() -> str | None:
+    """Why MJX's Warp backend cannot be used here (``warp-lang`` missing, or an MJX without it), or None if it can."""
+    try:
+        import warp  # noqa: F401
 
-    ``auto`` is the fastest correct program there: on a GPU the one-kernel closed form
-    (:func:`envs.planar_chain.step_kernel`), once it has compiled and matched the XLA
-    program on a few states (while :data:`KERNEL_BY_DEFAULT` is on); anywhere else the XLA
-    closed form (its loops, on a CPU).
-    Where a GPU cannot run the kernel (compute capability below 8.0, a jax without
-    Pallas' Triton backend, a kernel that fails to compile) ``auto`` falls back to the XLA
-    closed form with one :class:`PhysicsFallbackWarning`, once per process. ``kernel``
-    asked for by name where it cannot run is an error (:class:`planar_chain.KernelUnavailable`).
+        from mujoco.mjx import warp as _mjx_warp  # noqa: F401  MJX's bundled MuJoCo Warp (mujoco-mjx >= 3.3)
+    except Exception as error:  # ImportError, or warp failing to load its library
+        return f"MJX's Warp backend cannot be imported ({type(error).__name__}: {(str(error).splitlines() or [''])[0][:120]})"
+    return None
+
+
+def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]:
+    """What ``physics="auto"`` picks on ``device`` and why, in one phrase (``config.json`` keeps both)."""
+    device = jax.devices()[0] if device is None else device
+    if device.platform != "gpu":
+        return "closed_form", f"the closed form compiled by XLA is the fastest program on a {device.platform}"
+    key = (str(device), chain, frame_skip)
+    if key in _AUTO_CHOICES:
+        return _AUTO_CHOICES[key]
+    reason = planar_chain.kernel_unavailable_reason(device) or planar_chain.kernel_compile_failure(chain, frame_skip)
+    if reason is None:
+        choice = ("kernel", "the one-kernel closed form compiled on this GPU and matched the closed form on the CPU")
+    elif warp_unavailable_reason() is None:
+        choice = ("mjx_warp", f"{reason}; MuJoCo Warp runs instead")
+    else:
+        choice = ("closed_form", f"{reason}; the XLA closed form runs instead")
+    _AUTO_CHOICES[key] = choice
+    if reason is not None:
+        import warnings
+
+        kind = getattr(device, "device_kind", device)
+        if choice[0] == "mjx_warp":
+            message = f"Swimmer physics='auto' on {kind}: {reason}; stepping MuJoCo Warp (physics='mjx_warp') instead"
+        else:
+            message = (f"Swimmer physics='auto' on {kind}: {reason}; stepping the XLA closed form instead, which is launch-bound "
+                       "on a GPU (about 18 ms per env step on an H200, benchmarks/RESULTS.md): install ddpg-jax[warp] for "
+                       "MuJoCo Warp, or train on the CPU with JAX_PLATFORMS=cpu")
+        warnings.warn(message, PhysicsFallbackWarning, stacklevel=4)
+    return choice
+
+
+def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
+    """The program ``physics`` names on ``device`` (JAX's first by default): ``closed_form``, ``kernel``, ``mjx`` or ``mjx_warp``.
+
+    ``auto`` is the fastest correct program there (:func:`auto_choice`): on a GPU the
+    one-kernel closed form (:func:`envs.planar_chain.step_kernel`) once it has compiled and
+    matched the closed form, computed on the CPU, on a few states; where a GPU cannot run the
+    kernel (compute capability below 8.0, a jax without Pallas' Triton backend, a kernel
+    that fails to compile) MuJoCo Warp if it is installed, else the XLA closed form, with
+    one :class:`PhysicsFallbackWarning`, once per process. Anywhere else the XLA closed
+    form (its loops, on a CPU). ``kernel`` or ``mjx_warp`` asked for by name where it
+    cannot run is an error.
     """
     if physics not in PHYSICS_CHOICES:
         raise ValueError(f"physics must be one of {PHYSICS_CHOICES}, got {physics!r}")
     if physics in ("closed_form", "mjx"):
+        return physics
+    if physics == "mjx_warp":
+        if (reason := warp_unavailable_reason()) is not None:
+            raise planar_chain.KernelUnavailable(f"physics='mjx_warp' cannot run here: {reason}; pip install \"ddpg-jax[warp]\"")
         return physics
     device = jax.devices()[0] if device is None else device
     if physics == "kernel":
@@ -132,18 +180,7 @@ def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
         if reason:
             raise planar_chain.KernelUnavailable(f"physics='kernel' cannot run here: {reason}; use physics='auto' or 'closed_form'")
         return "kernel"
-    if device.platform != "gpu" or not KERNEL_BY_DEFAULT:
-        return "closed_form"
-    key = (str(device), chain, frame_skip)
-    if key not in _AUTO_CHOICES:
-        reason = planar_chain.kernel_unavailable_reason(device) or planar_chain.kernel_compile_failure(chain, frame_skip)
-        _AUTO_CHOICES[key] = ("closed_form" if reason else "kernel", reason)
-        if reason:
-            import warnings
-
-            warnings.warn(f"Swimmer physics='auto' on {getattr(device, 'device_kind', device)}: {reason}; "
-                          "stepping the XLA closed form instead (correct, but launch-bound on a GPU)", PhysicsFallbackWarning, stacklevel=3)
-    return _AUTO_CHOICES[key][0]
+    return auto_choice(device, chain, frame_skip)[0]
 
 
 def validate_model(model: mujoco.MjModel) -> None:
@@ -254,15 +291,21 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
 
         self.mj_model = mujoco.MjModel.from_xml_path(self.xml_file)
         validate_model(self.mj_model)
-        if physics != "mjx":
-            self.chain = planar_chain.chain_from_model(self.mj_model)
-            # The interpreter runs anywhere; otherwise the device decides (and may refuse "kernel").
-            physics = "kernel" if self.interpret else resolve_physics(physics, self.chain, self.frame_skip)
-        self.physics = physics  # the program that steps: closed_form, kernel or mjx
-        self.engine = "mjx" if physics == "mjx" else "closed_form"  # the state it steps: ChainData or mjx.Data
+        self.chain = None if physics in MJX_IMPL else planar_chain.chain_from_model(self.mj_model)
+        # The interpreter runs anywhere; otherwise the device decides (and may refuse "kernel" or "mjx_warp").
+        physics = "kernel" if self.interpret else resolve_physics(physics, self.chain, self.frame_skip)
+        self.auto_reason = auto_choice(chain=self.chain, frame_skip=self.frame_skip)[1] if self.requested_physics == "auto" else None
+        if physics in MJX_IMPL and physics != self.requested_physics:  # auto picked MuJoCo Warp: the closed form's checks hold
+            self.chain = None
+        self.physics = physics  # the program that steps: closed_form, kernel, mjx or mjx_warp
+        self.engine = "mjx" if physics in MJX_IMPL else "closed_form"  # the state it steps: mjx.Data or ChainData
         if self.engine == "mjx":
-            self.x64 = bool(jax.config.jax_enable_x64)
-            self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+            self.x64 = bool(jax.config.jax_enable_x64) and physics == "mjx"  # MuJoCo Warp computes in float32 only
+            self.mjx_impl = MJX_IMPL[physics]
+            self.mjx_model = mjx.put_model(self.mj_model, impl=self.mjx_impl)
+            self._warp_template = None
+            if self.mjx_impl == "warp":
+                self._make_mjx_data()
         # Gymnasium: init_qpos/init_qvel are the state of a fresh MjData (qpos0, 0).
         data = mujoco.MjData(self.mj_model)
         self.init_qpos = data.qpos.copy()
@@ -278,9 +321,11 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         elif self.physics == "closed_form":
             unroll = jax.default_backend() != "cpu" if self.unroll is None else self.unroll  # as physics_step picks
             program = "closed form compiled by XLA" + (" (straight-line)" if unroll else " (loops)")
+        elif self.physics == "mjx_warp":
+            program = "MuJoCo Warp through MJX (float32)"
         else:
             program = "MuJoCo MJX"
-        chosen = "chosen by physics='auto' for this device" if self.requested_physics == "auto" else "as asked"
+        chosen = f"chosen by physics='auto': {self.auto_reason}" if self.auto_reason else "as asked"
         return f"physics={self.physics}: {program}; {chosen}"
 
     # ----------------------------------------------------------------- shared math
@@ -288,7 +333,7 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
     # gymnax front end (step_env/reset_env) and the brax one (SwimmerBrax).
 
     def _check_precision(self) -> None:
-        if self.engine == "mjx" and bool(jax.config.jax_enable_x64) != self.x64:
+        if self.physics == "mjx" and bool(jax.config.jax_enable_x64) != self.x64:
             built = "float64 (jax_enable_x64 on)" if self.x64 else "float32 (jax_enable_x64 off)"
             raise RuntimeError(
                 f"this Swimmer's MJX model was built in {built} and must be used in the "
@@ -302,7 +347,7 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
         dtype = jnp.zeros(()).dtype  # float32, or float64 under jax_enable_x64
         data = ChainData(jnp.zeros(self.mj_model.nq, dtype), jnp.zeros(self.mj_model.nv, dtype))
         if self.engine == "mjx":
-            data = mjx.make_data(self.mj_model, impl="jax")
+            data = self._make_mjx_data()
             dtype = data.qpos.dtype
         lo, hi = -self.reset_noise_scale, self.reset_noise_scale
         qpos = jnp.asarray(self.init_qpos, dtype) + jax.random.uniform(
@@ -312,6 +357,15 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
             key_qvel, (self.mj_model.nv,), dtype, minval=lo, maxval=hi
         )
         return self.set_state(data, qpos, qvel)
+
+    def _make_mjx_data(self):
+        if self.mjx_impl == "jax":
+            return mjx.make_data(self.mj_model, impl="jax")
+        if self._warp_template is None:  # made once, outside any trace: MuJoCo Warp's data must not be built under one
+            # No contacts (the Swimmer's geoms collide with nothing); a row for each limited joint's limit.
+            self._warp_template = mjx.make_data(self.mj_model, impl="warp", naconmax=0,
+                                                njmax=max(1, int(np.sum(self.mj_model.jnt_limited))))
+        return self._warp_template
 
     def set_state(self, data, qpos: jax.Array, qvel: jax.Array):
         """Gymnasium's ``MujocoEnv.set_state``: write qpos/qvel, then ``mj_forward``.
@@ -370,6 +424,24 @@ class Swimmer(environment.Environment[EnvState, EnvParams]):
     @property
     def default_params(self) -> EnvParams:
         return EnvParams()
+
+    @functools.partial(jax.jit, static_argnames=("self",))
+    def step(self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams | None = None):
+        """gymnax's ``Environment.step`` (auto-reset on termination or truncation), with MJX's state merged by
+        ``mjx.Data.where``: MuJoCo Warp's data has fields without a batch axis, which a leaf-by-leaf select would
+        give one."""
+        if self.engine != "mjx" or not hasattr(state.data, "where"):  # mjx.Data.where: mujoco-mjx >= 3.3.6
+            return super().step(key, state, action, params)
+        params = self.default_params if params is None else params
+        key_step, key_reset = jax.random.split(key)
+        obs_st, state_st, reward, terminated, info = self.step_env(key_step, state, action, params)
+        truncated = self.is_truncated(state_st, params)
+        done = jnp.logical_or(terminated, truncated)
+        obs_re, state_re = self.reset_env(key_reset, params)
+        state = EnvState(data=state_st.data.where(done, state_re.data), time=jax.lax.select(done, state_re.time, state_st.time))
+        obs = jax.lax.select(done, obs_re, obs_st)
+        return obs, state, reward, terminated, truncated, {**info, "terminated": terminated, "truncated": truncated,
+                                                            "final_observation": obs_st}
 
     def step_env(
         self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams

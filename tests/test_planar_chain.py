@@ -566,7 +566,7 @@ def fresh_choices(monkeypatch):
     from envs import swimmer
 
     monkeypatch.setattr(swimmer, "_AUTO_CHOICES", {})  # physics="auto" probes once per process: forget earlier probes
-    monkeypatch.setattr(swimmer, "KERNEL_BY_DEFAULT", True)  # what auto does once the kernel is the GPU default
+    monkeypatch.setattr(swimmer, "warp_unavailable_reason", lambda: "no module named 'warp'")  # unless a test installs it
     return swimmer
 
 
@@ -582,13 +582,17 @@ def _auto_on(device, swimmer) -> tuple[str, list]:
     return physics, [w for w in caught if issubclass(w.category, swimmer.PhysicsFallbackWarning)]
 
 
+@pytest.mark.parametrize("warp", [False, True], ids=["without warp", "with warp"])
 @pytest.mark.parametrize("case", ["old gpu", "no triton", "does not compile"])
-def test_auto_falls_back_to_the_xla_closed_form_with_one_warning(case, fresh_choices, monkeypatch):
-    """``physics="auto"`` on a GPU where the kernel cannot run steps the XLA closed form, and
-    says so in exactly one warning line: a GPU older than compute capability 8.0, a jax whose
-    Pallas has no Triton backend, a kernel that fails to compile (here: lowered for Triton on
-    a CPU, which cannot compile it). A GPU where all is well gets the kernel, silently."""
+def test_auto_falls_back_to_mujoco_warp_or_the_xla_closed_form_with_one_warning(case, warp, fresh_choices, monkeypatch):
+    """``physics="auto"`` on a GPU where the kernel cannot run steps MuJoCo Warp where it is
+    installed, else the XLA closed form, and says so in exactly one warning line (with what
+    the closed form costs there and what to do instead): a GPU older than compute capability
+    8.0 (Colab's T4), a jax whose Pallas has no Triton backend, a kernel that fails to compile
+    (here: lowered for Triton on a CPU, which cannot compile it)."""
     swimmer = fresh_choices
+    if warp:
+        monkeypatch.setattr(swimmer, "warp_unavailable_reason", lambda: None)
     device = FakeGPU("7.5" if case == "old gpu" else "9.0")
     if case == "no triton":
         def no_triton():
@@ -598,25 +602,24 @@ def test_auto_falls_back_to_the_xla_closed_form_with_one_warning(case, fresh_cho
     if case == "does not compile":
         monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")  # past the guard: the real lowering fails
     physics, warned = _auto_on(device, swimmer)
-    assert physics == "closed_form"
+    assert physics == ("mjx_warp" if warp else "closed_form")
     assert len(warned) == 1 and "\n" not in str(warned[0].message)
+    message = str(warned[0].message)
     expected = {"old gpu": "compute capability 7.5; Triton needs 8.0", "no triton": "no Pallas Triton backend",
                 "does not compile": "failed to compile"}[case]
-    assert expected in str(warned[0].message) and "XLA closed form" in str(warned[0].message)
+    assert expected in message
+    if warp:
+        assert "MuJoCo Warp (physics='mjx_warp')" in message
+    else:
+        assert "XLA closed form" in message and "ms per env step" in message
+        assert "ddpg-jax[warp]" in message and "JAX_PLATFORMS=cpu" in message
+    reason = swimmer.auto_choice(device, planar_chain.chain_from_model(MODEL), FRAME_SKIP)[1]  # what config.json keeps
+    assert expected in reason and ("MuJoCo Warp" if warp else "XLA closed form") in reason
 
 
-def test_auto_keeps_the_xla_closed_form_on_a_gpu_until_the_kernel_is_the_default(monkeypatch):
-    """Until a card has timed the kernel, ``auto`` on a GPU is the measured XLA closed form, with no probe and no warning."""
-    import warnings
-
-    from envs import swimmer
-
-    monkeypatch.setattr(swimmer, "_AUTO_CHOICES", {})
-    assert swimmer.KERNEL_BY_DEFAULT is False
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert swimmer.resolve_physics("auto", planar_chain.chain_from_model(MODEL), FRAME_SKIP, device=FakeGPU("9.0")) == "closed_form"
-    assert not swimmer._AUTO_CHOICES  # nothing was probed
+def test_mjx_warp_asked_for_where_warp_is_missing_is_one_line(fresh_choices):
+    with pytest.raises(planar_chain.KernelUnavailable, match=r"physics='mjx_warp' cannot run here: .*ddpg-jax\[warp\]"):
+        fresh_choices.resolve_physics("mjx_warp", planar_chain.chain_from_model(MODEL), FRAME_SKIP)
 
 
 def test_auto_picks_the_kernel_where_it_compiles_and_matches(fresh_choices, monkeypatch):

@@ -48,7 +48,7 @@ import pytest
 import scipy.stats
 from mujoco import mjx
 
-from envs.swimmer import DEFAULT_XML, PHYSICS, ChainData, EnvParams, EnvState, Swimmer, SwimmerBrax, validate_model
+from envs.swimmer import DEFAULT_XML, ChainData, EnvParams, EnvState, Swimmer, SwimmerBrax, validate_model
 
 GYM_XML = os.path.join(os.path.dirname(gymnasium.envs.mujoco.__file__), "assets", "swimmer.xml")
 LIMIT = np.deg2rad(100.0)  # motor1_rot / motor2_rot range in swimmer.xml
@@ -150,6 +150,9 @@ def uncommitted(tree):
 
 
 # ----------------------------------------------------------------------------- fixtures
+
+
+PHYSICS = ("closed_form", "mjx")  # the engines checked in float64 here (MuJoCo Warp computes in float32: tests/test_mjx_warp.py)
 
 
 @pytest.fixture(scope="module", params=PHYSICS)

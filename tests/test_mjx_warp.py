@@ -1,0 +1,109 @@
+"""``physics="mjx_warp"``: the Swimmer on MuJoCo Warp through MJX (its CPU path here), against C MuJoCo in float64,
+beside the closed form and MJX's JAX backend in float32 on the same trajectories."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from envs import swimmer as swimmer_module
+from envs.swimmer import Swimmer
+
+pytestmark = pytest.mark.skipif(swimmer_module.warp_unavailable_reason() is not None,
+                                reason=f"{swimmer_module.warp_unavailable_reason()} (pip install 'ddpg-jax[warp]')")
+
+STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory
+ENVS = 4
+PHYSICS = ("closed_form", "mjx", "mjx_warp")
+
+
+def _reference(model: mujoco.MjModel, seed: int):
+    """C MuJoCo float64 trajectories of ``ENVS`` Swimmers from Gymnasium-like resets under actions U[-1, 1]:
+    states [STEPS + 1, ENVS, 10] and actions [STEPS, ENVS, 2]."""
+    rng = np.random.default_rng(seed)
+    data = [mujoco.MjData(model) for _ in range(ENVS)]
+    for d in data:
+        d.qpos[:] += rng.uniform(-0.1, 0.1, model.nq)
+        d.qvel[:] += rng.uniform(-0.1, 0.1, model.nv)
+        mujoco.mj_forward(model, d)
+    states, actions = [np.stack([np.concatenate([d.qpos, d.qvel]) for d in data])], rng.uniform(-1, 1, (STEPS, ENVS, model.nu))
+    for t in range(STEPS):
+        for d, a in zip(data, actions[t]):
+            d.ctrl[:] = a
+            mujoco.mj_step(model, d, nstep=4)
+        states.append(np.stack([np.concatenate([d.qpos, d.qvel]) for d in data]))
+    return np.array(states), actions
+
+
+def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per env step and env, max |x32 - x64| over qpos and qvel: one env step from C MuJoCo's state (teacher-forced,
+    every step of every trajectory in one batch), and free-running from the same first state (one scan)."""
+    nq = env.mj_model.nq
+    template = env.reset_data(jax.random.key(0))
+
+    def from_state(q, v, a):
+        data, _, _ = env.physics_step(env.set_state(template, q, v), a)
+        return jnp.concatenate([data.qpos, data.qvel])
+
+    def free_run(q, v, actions):
+        def body(data, a):
+            data, _, _ = env.physics_step(data, a)
+            return data, jnp.concatenate([data.qpos, data.qvel])
+
+        return jax.lax.scan(body, env.set_state(template, q, v), actions)[1]
+
+    x32, a32 = jnp.asarray(states, jnp.float32), jnp.asarray(actions, jnp.float32)
+    starts = x32[:-1].reshape(STEPS * ENVS, -1)
+    forced = jax.jit(jax.vmap(from_state))(starts[:, :nq], starts[:, nq:], a32.reshape(STEPS * ENVS, -1))
+    forced = np.asarray(forced, np.float64).reshape(STEPS, ENVS, -1)
+    free = jax.jit(jax.vmap(free_run, in_axes=(0, 0, 1), out_axes=1))(x32[0, :, :nq], x32[0, :, nq:], a32)
+    free = np.asarray(free, np.float64)
+    return np.abs(forced - states[1:]).max(axis=2), np.abs(free - states[1:]).max(axis=2)
+
+
+@pytest.fixture(scope="module")
+def drift():
+    with jax.enable_x64(False):
+        envs = {p: Swimmer(physics=p) for p in PHYSICS}
+        states, actions = _reference(envs["mjx"].mj_model, seed=3)
+        return {p: _errors(envs[p], states, actions) for p in PHYSICS}
+
+
+@pytest.mark.slow
+def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_mjx_jax(drift):
+    """Over 1,000 env steps of 4 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
+    from C's state and free-running, is within 10x of MJX's JAX backend's on the same trajectories (medians and 90th
+    percentiles; a free run's largest errors are the limits' chaos, any program's, see tests/test_planar_chain.py)."""
+    rows = []
+    for p, (forced, free) in drift.items():
+        row = (np.median(forced), np.percentile(forced, 90), forced.max(), np.median(free), np.percentile(free, 90))
+        rows.append(row)
+        print(f"{p:12s} one step: median {row[0]:.2e}  p90 {row[1]:.2e}  max {row[2]:.2e} | free run: median {row[3]:.2e}  p90 {row[4]:.2e}")
+        assert np.all(np.isfinite(forced)) and np.all(np.isfinite(free)), p
+    warp, jax_backend = rows[2], rows[1]
+    for statistic in (0, 1, 3, 4):
+        assert warp[statistic] <= 10 * jax_backend[statistic], (statistic, warp, jax_backend)
+    assert warp[0] < 1e-4  # float32 round-off, not another model
+
+
+def test_mjx_warp_steps_the_same_env_inside_vmap_and_scan():
+    """What the trainer does with an env: scan(vmap(step)) with gymnax's auto-reset, float32, finite."""
+    with jax.enable_x64(False):
+        env = Swimmer(physics="mjx_warp")
+        assert env.describe_physics().startswith("physics=mjx_warp: MuJoCo Warp")
+        params = env.default_params.replace(max_steps_in_episode=5)
+        keys = jax.random.split(jax.random.key(0), 4)
+        obs, state = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+        def body(carry, key):
+            state = carry
+            keys = jax.random.split(key, 4)
+            obs, state, reward, _, done, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(keys, state, jnp.full((4, 2), 0.5), params)
+            return state, (obs, reward, done)
+
+        _, (obs, reward, done) = jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1), 12)))(state)
+        assert obs.dtype == jnp.float32 and np.all(np.isfinite(obs)) and np.all(np.isfinite(reward))
+        assert np.asarray(done).sum(axis=0).tolist() == [2, 2, 2, 2]  # truncated at steps 5 and 10, then reset
