@@ -184,6 +184,7 @@ def load_checkpoint(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray]
     path = checkpoint_path(directory)
     if not path.exists():
         return None
+    _check_is_npz(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
@@ -195,11 +196,25 @@ def load_checkpoint(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray]
     return arrays, meta
 
 
+def _check_is_npz(path: Path) -> None:
+    """A checkpoint is a zip archive (``.npz``); numpy would call anything else pickled data, which misleads."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable ({e.strerror or e})") from None
+    if head != b"PK\x03\x04":
+        what = "empty" if not head else f"not an .npz archive (it starts with {head!r})"
+        raise CheckpointError(f"checkpoint {path} is {what}: not a checkpoint this program wrote; "
+                              "move it away to start the run again from its beginning")
+
+
 def load_checkpoint_meta(directory: str | os.PathLike) -> dict | None:
     """Only the ``meta`` of the checkpoint in ``directory`` (cheap: no array is read), or None."""
     path = checkpoint_path(directory)
     if not path.exists():
         return None
+    _check_is_npz(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
             return json.loads(npz[_META_KEY].item())

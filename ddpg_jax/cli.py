@@ -47,6 +47,7 @@ from ddpg_jax.run_dir import RunLock, check_out_dir, claim, default_run_dir, loc
 from ddpg_jax.run_spec import RunSpec, UsageError, read_run_dir, record_resume, resumed_elsewhere, run_record, write_record
 from ddpg_jax.stopping import StopAtChunkBoundary
 
+EXIT_FAILED = 1  # a write failed (a full disk) or, with --distributed, a process was lost: the last checkpoint stands
 EXIT_USAGE = 2
 EXIT_DIVERGED = 3  # finished, every result written, but some members' losses or parameters became non-finite
 EXIT_INTERRUPTED = 130
@@ -287,6 +288,7 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     if given:
         raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
     paths.check_path(args.resume, "--resume", directory=True, access=paths.READ | paths.WRITE)
+    _check_writable(args.resume)
     spec, record = read_run_dir(args.resume)
     if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
         raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
@@ -298,6 +300,22 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     trainer = _trainer(spec.config)
     warning = memory.resume_warning(population.size, spec.config.members_per_slice, trainer)  # its slices are kept: the checkpoint needs them
     return _Plan(spec, population, trainer, args.resume, True, record, notes=[warning] if warning else [])
+
+
+def _check_writable(run_dir: Path) -> None:
+    """Before a resume trains: the run directory takes a new file (a read-only mount refuses even root), and every
+    folder below it that the end of the run replaces (``params/``) can be changed."""
+    import tempfile
+
+    try:
+        with tempfile.TemporaryFile(dir=run_dir):
+            pass
+    except OSError as e:
+        raise UsageError(f"--resume {str(run_dir)!r}: cannot write in it ({e.strerror or e})") from None
+    params = Path(run_dir) / checkpoint.PARAMS_DIR
+    for folder in [params, *(p for p in params.rglob("*") if p.is_dir())] if params.is_dir() else []:
+        if not os.access(folder, paths.WRITE):
+            raise UsageError(f"--resume {str(run_dir)!r}: {str(folder)!r} cannot be changed, and the run's end replaces it")
 
 
 def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
@@ -377,6 +395,14 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as e:  # a full disk or a quota while a checkpoint or a result is written: each file is whole or absent
+        if progress:
+            progress.close()
+        what = f"{e.filename}" if e.filename else "the run directory"
+        saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
+        print(f"error: could not write {what} ({e.strerror or e}); the last checkpoint stands ({saved}): continue with "
+              f"python -m ddpg_jax.run --resume {plan.run_dir} once it can be written", file=sys.stderr)
+        return EXIT_FAILED
     finally:
         if live is not None:
             live.close()

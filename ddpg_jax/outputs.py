@@ -150,15 +150,25 @@ def table_csv(run_dir: str | Path, table: str) -> Path:
     return Path(run_dir) / (TABLE_FILES[table] + TABLE_SUFFIXES[0])
 
 
+def write_text(path: str | Path, text: str) -> Path:
+    """``path`` whole or not at all (a full disk leaves the old file, or none, never a part)."""
+    return checkpoint.write_atomic(path, lambda f: f.write(text), mode="w")
+
+
+def save_figure(fig, path: str | Path) -> Path:
+    """A figure as PNG, whole or not at all."""
+    return checkpoint.write_atomic(path, lambda f: fig.savefig(f, dpi=120, format="png"))
+
+
 def write_table(df: pd.DataFrame, path_without_suffix: str | Path) -> list[Path]:
     """``.csv``, and ``.parquet`` when pyarrow is there."""
     base = Path(path_without_suffix)
     csv, parquet = TABLE_SUFFIXES
     paths = [base.with_suffix(csv)]
-    df.to_csv(paths[0], index=False)
+    checkpoint.write_atomic(paths[0], lambda f: df.to_csv(f, index=False), mode="w")
     if importlib.util.find_spec("pyarrow") is not None:
         paths.append(base.with_suffix(parquet))
-        df.to_parquet(paths[1], index=False)
+        checkpoint.write_atomic(paths[1], lambda f: df.to_parquet(f, index=False))
     return paths
 
 
@@ -414,7 +424,7 @@ def plot_learning_curves(
         ax.grid(alpha=0.3)
     ax_eval.legend(fontsize="small", ncol=1 if len(population.combinations) <= 8 else 2)
     fig.suptitle(f"{title}: mean over seeds, 95% bootstrap CI")
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
     return Path(path)
 
 
@@ -443,7 +453,7 @@ def plot_heatmap(summary: pd.DataFrame, swept: Sequence[str], path: str | Path, 
         ax.set_title(what)
     seeds = sorted(set(summary["seeds"].astype(int)))
     fig.suptitle(f"{title}: {seeds[0]} seeds per cell" if len(seeds) == 1 else title)
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
     return Path(path)
 
 
@@ -460,7 +470,7 @@ def write_results(run_dir: str | Path, result, population: Population, title: st
     for table, df in tables.items():
         write_table(df, run_dir / TABLE_FILES[table])
     markdown = summary_markdown(summary, population.swept, title, threshold)
-    (run_dir / SUMMARY_MARKDOWN).write_text(markdown)
+    write_text(run_dir / SUMMARY_MARKDOWN, markdown)
     plot_learning_curves(evaluations, episodes, population, run_dir / LEARNING_CURVES_FILE, title, total_steps, threshold,
                          divergence=divergence)
     if len(population.swept) == 2:
@@ -543,7 +553,7 @@ def plot_pbt(hp: pd.DataFrame, finals: pd.Series, fields: Sequence[str], path: s
     colourbar.set_label("final rank (1: best)")
     colourbar.set_ticks([0, 1], labels=[str(len(rank)), "1"])
     fig.suptitle(f"{title}: explored hyperparameters, one line per member")
-    fig.savefig(path, dpi=120)
+    save_figure(fig, path)
     return Path(path)
 
 
@@ -559,7 +569,7 @@ def write_finished_run(run_dir: str | Path, spec, population: Population, result
         line = write_pbt_results(run_dir, result, population, getattr(spec, "pbt", None), title)
         if line:
             markdown = f"{markdown.rstrip()}\n\n{line}\n"
-            (Path(run_dir) / SUMMARY_MARKDOWN).write_text(markdown)
+            write_text(Path(run_dir) / SUMMARY_MARKDOWN, markdown)
     checkpoint.save_params(run_dir, result.params)
     checkpoint.write_json_atomic(Path(run_dir) / TIMINGS_FILE, result.timings)
     checkpoint.remove_checkpoint(run_dir)

@@ -82,7 +82,7 @@ BAD_SETS = [
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--time-limit", "0"], "--time-limit must be > 0 seconds"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1, got 0"),
-    (["--time-limit", "60", "--distributed"], "--time-limit cannot be used with --distributed"),
+    (["--distributed"], "--distributed joins the cluster in `python -m ddpg_jax.run`"),  # cli.main is called after the join
     # Every float field must be a finite float32, in range once rounded to float32.
     (["--set", "ou_mu=nan"], "ou_mu=nan: must be a finite number"),
     (["--set", "ou_mu=inf"], "ou_mu=inf: must be a finite number"),
@@ -730,8 +730,13 @@ def test_sigterm_and_the_time_limit_ask_to_stop_at_the_chunk_boundary(capsys):
     assert signal.getsignal(signal.SIGTERM) == before and "stopping after this chunk" in capsys.readouterr().err
     late = StopAtChunkBoundary(time_limit=1e-9, catch_sigterm=False)
     with late:
-        assert signal.getsignal(signal.SIGTERM) == before  # --distributed: SIGTERM is left alone
+        assert signal.getsignal(signal.SIGTERM) == before  # catch_sigterm=False: SIGTERM is left alone
     assert late() and late.reason() == "stopped at --time-limit"
+    # In a run of several processes each asks the others: another process's limit or SIGTERM stops this one too.
+    asked = []
+    other = StopAtChunkBoundary(time_limit=3600, agree=lambda here: asked.append(here) or True)
+    assert other() and asked == [False] and other.reason() == "stopped with another process of the run"
+    assert not StopAtChunkBoundary(time_limit=3600, agree=lambda here: here)()
 
 
 @pytest.mark.slow
