@@ -111,6 +111,96 @@ def test_the_block_round_trips_through_json():
     assert PBT.from_json(pbt.to_json()) == pbt
 
 
+def test_a_copy_explores_from_its_parents_values_and_inherits_the_fields_it_does_not_explore():
+    """ou_theta explored by a factor of 1 (the explored value is the one it starts from); tau swept, not explored."""
+    population = make_population(CONFIG, {"ou_theta": [0.1, 0.2, 0.3, 0.4], "tau": [0.005, 0.02]})
+    hp = {name: np.asarray(getattr(population.hparams, name)) for name in SWEEPABLE_FIELDS}
+    pbt = PBT(interval=100, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0, factors=(1.0,))})
+    score = np.array([0.0, 3.0, 1.0, 4.0, 2.0, 6.0, 5.0, 7.0])  # the worst: 0 and 2 (tau 0.005); the best: 7 and 5 (tau 0.02)
+    decision = exploit_and_explore(np.random.default_rng(0), score, hp, pbt)
+    children = np.flatnonzero(decision.replaced)
+    parents = decision.parent[children]
+    assert children.tolist() == [0, 2] and set(parents.tolist()) <= {5, 7}
+    assert np.all(hp["ou_theta"][children] != hp["ou_theta"][parents]) and np.all(hp["tau"][children] != hp["tau"][parents])
+    np.testing.assert_array_equal(decision.hparams["ou_theta"][children], np.float32(hp["ou_theta"][parents]))
+    np.testing.assert_array_equal(decision.hparams["tau"][children], np.float32(hp["tau"][parents]))
+
+
+def test_siblings_copied_from_one_parent_get_keys_of_their_own():
+    """Three children of member 0 at one exploit step, and one child at two steps: every key differs."""
+    from typing import NamedTuple
+
+    class Members(NamedTuple):
+        key: jax.Array
+        buffer: jax.Array
+
+    members = Members(key=member_keys(np.arange(4)), buffer=jnp.arange(4.0))
+    child, parent = jnp.array([1, 2, 3], jnp.int32), jnp.zeros(3, jnp.int32)
+    keys = np.asarray(copy_members(members, child, parent, True, jnp.int32(100)).key)
+    later = np.asarray(copy_members(members, child, parent, True, jnp.int32(200)).key)
+    distinct = {tuple(k) for k in np.concatenate([keys, later[1:]])}
+    assert len(distinct) == 7  # the parent's own key, three siblings' at step 100, three at step 200
+
+
+def test_each_exploit_step_draws_afresh_and_the_same_step_draws_the_same():
+    """The decisions' generator is seeded with the step: two exploit steps draw different values (a resumed run
+    redraws one step's exactly)."""
+    from ddpg_jax.pbt import change_at
+
+    pbt = PBT(interval=100, fraction=0.25, explore={"actor_lr": Resample(1e-5, 1e-2, probability=1.0, log=True)})
+    live = {name: np.float32(v) for name, v in hparams_of(8).items()}
+    score = lambda: np.arange(8.0)  # noqa: E731  the same fitness at both steps
+    first, second, again = (change_at(step, live, np.arange(8), 0, pbt, None, score) for step in (100, 200, 100))
+    assert first.pbt_rows["member"].tolist() == second.pbt_rows["member"].tolist() == [0, 1]
+    assert not np.any(first.pbt_rows["actor_lr_after"] == second.pbt_rows["actor_lr_after"])
+    for column in first.pbt_rows:
+        np.testing.assert_array_equal(first.pbt_rows[column], again.pbt_rows[column])
+
+
+def test_the_pbt_table_names_parents_by_member_id():
+    """What the driver passes: the real members' population ids (here 4 to 7). A row's parent is one of them, not
+    its index among them; and pbt.csv's table keeps it."""
+    from ddpg_jax import outputs
+    from ddpg_jax.pbt import change_at
+
+    pbt = PBT(interval=100, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0)})
+    live = {name: np.float32(v) for name, v in hparams_of(4).items()}
+    change = change_at(100, live, np.arange(4, 8), 0, pbt, None, lambda: np.array([3.0, 0.0, 1.0, 2.0]))
+    assert change.pbt_rows["member"].tolist() == [5] and change.pbt_rows["parent"].tolist() == [4]
+    table = outputs.pbt_table(change.pbt_rows, make_population(CONFIG, seeds=8))
+    assert table["member"].tolist() == [5] and table["parent"].tolist() == [4] and table["seed"].tolist() == [5]
+
+
+def test_slice_fitness_is_the_mean_of_the_last_evaluations():
+    """Evaluations at 4 steps, 2 episodes each (member m's return at step t, episode e: 1000 m + t + e); window 2."""
+    from ddpg_jax.driver import slice_fitness
+
+    rows = [(m, t, e, 1000.0 * m + t + e) for m in (4, 5, 6, 7, 9) for t in (100, 200, 300, 400) for e in (0, 1)]
+    evaluations = {c: np.array([r[i] for r in rows]) for i, c in enumerate(("member", "step", "eval_episode", "return"))}
+    got = slice_fitness(evaluations, np.arange(4, 8), 2, {6, 9})  # 9 is no member of this slice
+    np.testing.assert_array_equal(got, [4350.5, 5350.5, -np.inf, 7350.5])  # steps 300 and 400; 6 diverged
+
+
+def test_the_schedule_written_is_the_best_members(tmp_path):
+    """pbt_schedule.json follows the member with the highest final evaluation (member 2 here; 0 is the worst)."""
+    import json
+    import types
+
+    from ddpg_jax import outputs
+
+    hp, pbt_rows = synthetic_tables()
+    population = make_population(CONFIG, seeds=4)
+    final = {0: -5.0, 1: 3.0, 2: 10.0, 3: 1.0}
+    evaluations = {"member": np.repeat(np.arange(4), 2), "step": np.tile([100, 200], 4), "eval_episode": np.zeros(8, int),
+                   "return": np.array([[0.0, final[m]] for m in range(4)]).reshape(-1), "length": np.full(8, 50),
+                   "terminated": np.zeros(8, bool)}
+    result = types.SimpleNamespace(hyperparameters=hp, pbt=pbt_rows, evaluations=evaluations, divergence={})
+    line = outputs.write_pbt_results(tmp_path, result, population, PBT(interval=100, explore={"ou_theta": Perturb(0.05, 1.0)}), "t")
+    written = json.loads((tmp_path / "pbt_schedule.json").read_text())
+    assert written["member"] == 2 and written["final_return"] == 10.0 and written["values"]["ou_theta"] == [pytest.approx(0.2)]
+    assert "the best member, 2 (final evaluation 10.00)" in line
+
+
 def synthetic_tables():
     """Four members; at step 100 member 3 copies 0 (theta 0.4 -> 0.5); at 200 member 0 copies 3 (0.5 -> 0.6)
     and member 1 copies 3 (0.5 -> 0.4)."""
