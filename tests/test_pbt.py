@@ -341,6 +341,44 @@ def test_a_replayed_schedule_changes_the_hyperparameters_at_its_steps(plain_run,
     assert not np.array_equal(ev["return"][~early], plain["return"][~early])
 
 
+def test_a_copy_trains_at_its_new_learning_rate_not_its_parents(run_population_of, run_trainer):
+    """actor_lr explored x100 at a copy: over the next chunk the child's actor moves several times as far as its
+    parent's (Adam's steps grow with the rate: about 10 times here), not about as far, as it would at the parent's rate
+    left in its optimiser state."""
+    population, size = run_population_of, run_population_of.size
+    control = driver._HyperparameterControl(RUN, run_trainer, PBT(interval=100, explore={"actor_lr": Perturb(1e-6, 1.0, factors=(100.0,))}),
+                                            None)
+    live = control.start(population, size)
+    hparams = control.device_hparams(population, live, size)
+    state, _ = run_trainer.chunk(run_trainer.init(member_keys(population.seeds), hparams), hparams)  # learning from step 32
+    state, live, hparams, rows = control.between_chunks(100, state, live, population, np.arange(size), size, 0,
+                                                        lambda: np.arange(float(size)))
+    children, parents = rows["pbt"]["member"], rows["pbt"]["parent"]
+    assert children.tolist() == [0, 1] and set(parents.tolist()) <= {6, 7}
+    np.testing.assert_allclose(live["actor_lr"][children], 100 * live["actor_lr"][parents], rtol=1e-6)
+    before = jax.tree.map(np.array, state.members.agent.actor)
+    state, _ = run_trainer.chunk(state, hparams)
+    after = jax.tree.map(np.array, state.members.agent.actor)
+    moved = np.concatenate([np.abs(a - b).reshape(size, -1) for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(before))],
+                           axis=1).mean(axis=1)
+    for child, parent in zip(children, parents):
+        assert moved[child] > 4 * moved[parent], (moved[child], moved[parent])  # about 10 (at the parent's rate: about 1)
+
+
+@pytest.mark.slow
+def test_a_diverged_member_that_pbt_replaced_competes_again(run_trainer):
+    """Members 4-7 diverge in their first chunk (reward_scale 1e30); the first exploit step replaces them with copies of
+    0-3 (reward_scale 1 comes with the copy). At the second, their fitness is their returns again, not -inf."""
+    population = make_population(RUN, {"reward_scale": [1.0, 1e30]}, seeds=4)
+    result = driver.run_population(RUN, population, trainer=run_trainer,
+                                   pbt=PBT(interval=200, fraction=0.5, explore={"ou_theta": Perturb(0.05, 1.0)}))
+    assert sorted(result.divergence["member"].tolist()) == [4, 5, 6, 7]
+    rows = result.pbt
+    first, second = rows["step"] == 200, rows["step"] == 400
+    assert sorted(rows["member"][first].tolist()) == [4, 5, 6, 7] and np.all(rows["fitness"][first] == -np.inf)
+    assert second.sum() == 4 and np.all(np.isfinite(rows["fitness"][second])), rows
+
+
 def test_with_hparams_writes_the_learning_rates_into_the_optimiser_states():
     from ddpg_jax.algorithms import make as make_algorithm
     from ddpg_jax.algorithms.base import Spaces
