@@ -262,6 +262,20 @@ def test_force_deletes_only_a_run_directory_of_this_program(tmp_path, capsys):
     assert snapshot(tmp_path) == before
 
 
+def test_force_needs_a_config_json_even_where_every_file_is_one_a_run_writes(tmp_path, capsys):
+    """A directory of run-like files without config.json is not a run directory: --force deletes nothing (were it to
+    replace it, --time-limit would stop the run at once)."""
+    config = write_config(tmp_path)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    for name in ("summary.csv", "eval.csv", "learning_curves.png"):
+        (run_dir / name).write_text("a run's name, but no config.json beside it")
+    before = snapshot(tmp_path)
+    fails([config, "--out", run_dir, "--force", "--time-limit", "1e-6"], capsys,
+          "is not a run directory; refusing to delete it, even with --force (it has no config.json)")
+    assert snapshot(tmp_path) == before
+
+
 @pytest.mark.parametrize("foreign", ["params/NOTES.txt", "tensorboard/analysis.ipynb", "wandb/offline-run-20260101_000000-abc/mine.txt",
                                      "tensorboard/slice_0/notes.md", "params/ocdbt.process_0/d/notes"])
 def test_force_looks_inside_the_folders_a_run_writes(tmp_path, capsys, foreign):

@@ -349,6 +349,42 @@ def test_best_actor_is_the_actor_of_the_best_evaluation():
         jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[p], b), kept, want)
 
 
+def test_best_actor_is_kept_when_an_evaluation_only_ties_the_best():
+    """The same first chunk twice (it is a function of the state): the second time with the best return so far set to
+    what its evaluation gives (member 0: a tie, which keeps the earlier actor) or just below it (member 1: the new actor)."""
+    cfg = TINY.replace(total_steps=200, eval_every=100, learning_starts=50)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, seeds=2)
+    keys = member_keys(pop.seeds)
+    state, m = trainer.chunk(trainer.init(keys, pop.hparams), pop.hparams)
+    value = np.array(state.members.best_eval_return)  # the chunk's mean evaluation return (the first one: max with -inf)
+    np.testing.assert_allclose(value, np.asarray(m.evaluation.episode_return).mean(axis=1), rtol=1e-6)
+    trained = jax.tree.map(np.array, state.members.agent.actor)
+    fresh = trainer.init(keys, pop.hparams)
+    earlier = jax.tree.map(jnp.zeros_like, fresh.members.best_actor)  # stands for an earlier evaluation's actor
+    best = jnp.asarray([value[0], np.nextafter(value[1], np.float32(-np.inf))], jnp.float32)
+    fresh = fresh._replace(members=fresh.members._replace(best_actor=earlier, best_eval_return=best))
+    again, m_again = trainer.chunk(fresh, pop.hparams)
+    np.testing.assert_array_equal(np.asarray(m_again.evaluation.episode_return), np.asarray(m.evaluation.episode_return))
+    for kept, new in zip(jax.tree.leaves(jax.device_get(again.members.best_actor)), jax.tree.leaves(trained)):
+        np.testing.assert_array_equal(kept[0], 0.0)
+        np.testing.assert_array_equal(kept[1], new[1])
+    np.testing.assert_array_equal(np.asarray(again.members.best_eval_return), value)
+
+
+def test_a_truncated_episode_starts_its_return_afresh():
+    """50-step episodes, ended by the time limit only (MountainCar's car never gets up the hill in 50 steps): a chunk of
+    100 steps ends at a truncation, which leaves every running return and length at 0."""
+    cfg = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, learning_starts=10_000, num_envs=2)
+    trainer = make_train(cfg)
+    pop = make_population(cfg, seeds=2)
+    state, m = trainer.chunk(trainer.init(member_keys(pop.seeds), pop.hparams), pop.hparams)
+    ep = jax.device_get(m.episodes)
+    assert ep.done.sum() == 2 * 2 * 1 and not ep.terminated[ep.done].any()  # 2 members x 2 envs x 1 episode (50 iterations)
+    np.testing.assert_array_equal(np.asarray(state.members.episode_return), 0.0)
+    np.testing.assert_array_equal(np.asarray(state.members.episode_length), 0)
+
+
 def test_brax_adapter_reports_termination_and_truncation_apart():
     """A Brax env whose own ``done`` fires at its 3rd step: terminated there; the time limit (5) truncates."""
     from brax.envs.base import State
