@@ -39,6 +39,7 @@ from typing import Any, Mapping, Sequence
 
 import envs
 from ddpg_jax import checkpoint, cluster, driver, loggers, memory, outputs, paths
+from ddpg_jax import pbt as pbt_lib
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, field_doc
 from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
@@ -145,12 +146,13 @@ a config file is Python that defines:
   schedule = "RUN/pbt_schedule.json"   optional: hyperparameters every member takes at given steps (a JSON file,
                                        or {"steps": [0, 20000], "values": {"ou_theta": [0.25, 0.2]}})
 
-population-based training: every `interval` env steps the bottom `fraction` of each slice's members (by their
+population-based training: every `interval` env steps the bottom `fraction` of the members (by their
 mean in-JAX evaluation return over the last `fitness_window` evaluations; diverged members first) take a copy
 of a member of the top `fraction` (networks, targets, optimisers, noise, env state and, with copy_buffer=True,
 its replay buffer), then explore each field of `explore`: Perturb(low, high, factors=(0.8, 1.2)) multiplies
 the parent's value by one of the factors, Resample(low, high, probability=0.25, log=False) draws it afresh
-with that probability; both clip to [low, high]. For example
+with that probability; both clip to [low, high]. PBT ranks the whole population at once, so it never runs in
+slices: members_per_slice below the population, or too little memory for all of it, is an error. For example
   pbt = ddpg_jax.PBT(interval=10_000, fraction=0.25, fitness_window=2, copy_buffer=True, seed=0,
                      explore={"ou_theta": ddpg_jax.Perturb(0.05, 1.0), "actor_lr": ddpg_jax.Resample(1e-5, 1e-3, log=True)})
 The run then writes pbt.csv (every copy), hyperparameters.csv (each member's values over training), pbt.png,
@@ -315,6 +317,13 @@ def _prepare_new(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
         memory_plan = memory.plan_for_devices(size, trainer, args.memory_limit, spec.config.members_per_slice)
     except memory.DoesNotFit as e:
         raise UsageError(str(e)) from None
+    if spec.pbt is not None and memory_plan.members_per_slice != spec.config.members_per_slice:  # lowered to fit the device
+        budget = memory_plan.budget
+        why = pbt_lib.whole_population_error(size, memory_plan.members_per_slice,
+                                             f": as many members as fit {memory.format_bytes(budget.per_device)} per device ({budget.source})",
+                                             "shrink the population, or its members (buffer_size, hidden_sizes, batch_size), to fit")
+        if why is not None:
+            raise UsageError(why)
     check_host_memory(size)
     population = _population(spec)
     if memory_plan.members_per_slice != spec.config.members_per_slice:  # the slices that fit: the run's own from now on

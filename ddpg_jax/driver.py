@@ -446,7 +446,9 @@ def run_population(
       started_fn: called once the checkpoint (if any) is restored and checked, before
         the first chunk: what a caller writes there is not written for a run that its
         checkpoint refuses.
-      pbt: population-based training (:class:`ddpg_jax.pbt.PBT`), within each slice.
+      pbt: population-based training (:class:`ddpg_jax.pbt.PBT`) over the whole population: one
+        that would run in slices (``config.members_per_slice`` below its size) raises
+        :class:`~ddpg_jax.config.ConfigError`, as any block that could never act does.
       schedule: hyperparameters that every member takes at given steps
         (:class:`ddpg_jax.pbt.Schedule`, e.g. a PBT run's ``pbt_schedule.json``).
 
@@ -455,14 +457,15 @@ def run_population(
     """
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    if pbt is not None:  # before anything is built: PBT runs over the whole population, in one slice
+        pbt_lib.validate(pbt, config, population.swept, population.size)
+    if schedule is not None:
+        pbt_lib.validate_schedule(schedule, config, population.swept)
     trainer = trainer if trainer is not None else make_train(config)
     devices = jax.devices() if devices is None else list(devices)
     if len(devices) > 1:  # members are independent: split each slice over the devices
         trainer = shard_trainer(trainer, make_mesh(devices))
     slices = member_slices(population.size, config.members_per_slice, multiple=len(devices))
-    for what, check in (("pbt", pbt_lib.validate), ("schedule", pbt_lib.validate_schedule)):
-        if (value := {"pbt": pbt, "schedule": schedule}[what]) is not None:
-            check(value, config, population.swept)
     fingerprint = run_fingerprint(config, population, slice_size(population.size, config.members_per_slice), pbt, schedule)
     schema = tables(trainer.algorithm.metrics, pbt, schedule)
     position = _restore(checkpoint_dir, fingerprint, trainer, population, slices, schema)

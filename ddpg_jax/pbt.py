@@ -22,8 +22,9 @@ Where things happen: the decisions (ranks, parents, new values) are a few number
 member, made on the host from the evaluation records with a seeded ``numpy`` generator
 whose state the checkpoint keeps; the copy is one jitted gather over the population's
 state on the device (:func:`copy_members`), so no replay buffer ever leaves it, and it
-works on a population sharded over devices. A population run in slices (more members
-than fit at once) runs PBT within each slice: a slice is its own population.
+works on a population sharded over devices. PBT ranks the whole population at once, so
+a population with PBT is never run in slices (:func:`validate` refuses one that would
+be: ``members_per_slice`` below its size, set or planned to fit the device's memory).
 
 :func:`exploit_and_explore` is pure over numpy arrays, and :func:`copy_members` over the
 trainer's state; the driver calls them between chunks (never inside the compiled scan).
@@ -75,7 +76,7 @@ class PBT:
     fraction: float = 0.25  # of the members replaced at each exploit step (the bottom), by copies of the top as many
     fitness_window: int = 1  # a member's fitness: its mean in-JAX evaluation return over its last this many evaluations
     copy_buffer: bool = True  # a replaced member takes its parent's replay buffer (False: keeps its own)
-    seed: int = 0  # of the exploit/explore decisions, with the slice's first member's seed (so another base_seed is another run)
+    seed: int = 0  # of the exploit/explore decisions, with the first member's seed (so another base_seed is another run)
 
     def to_json(self) -> dict:
         """The block as JSON types (what config.json and a checkpoint's fingerprint hold: lists, not tuples)."""
@@ -93,8 +94,18 @@ class PBT:
         return cls(**{**d, "explore": explore})
 
 
-def validate(pbt, config: Config, swept: tuple = ()) -> None:
-    """Raise :class:`ConfigError` (one line) for a ``pbt`` block that cannot run with ``config``."""
+def validate(pbt, config: Config, swept: tuple = (), population_size: int | None = None) -> None:
+    """Raise :class:`ConfigError` (one line) for a ``pbt`` block that cannot run with ``config``, or could never act.
+
+    ``swept``: the population's swept (and tied) fields. None is refused for being swept:
+    an explored field may be swept too (the sweep gives its starting values, which a
+    member's first copy clips into [low, high], and PBT changes them from there), and a
+    swept field that is not explored comes with a copy from its parent. (A schedule's
+    field may not be swept: there a member's value would come from both at once.)
+
+    ``population_size``: the members PBT ranks. Given, a population that would run in
+    slices (``config.members_per_slice`` below it) is refused, since PBT ranks the whole
+    population at once, and so is a ``fraction`` that replaces none of its members."""
     if not isinstance(pbt, PBT):
         raise ConfigError(f"`pbt` must be a ddpg_jax.pbt.PBT(...), got {type(pbt).__name__}")
     if isinstance(pbt.interval, bool) or not isinstance(pbt.interval, int) or pbt.interval <= 0:
@@ -104,9 +115,21 @@ def validate(pbt, config: Config, swept: tuple = ()) -> None:
     if pbt.interval >= config.total_steps:
         raise ConfigError(f"pbt.interval={pbt.interval} leaves no exploit step before total_steps={config.total_steps}")
     if isinstance(pbt.fraction, bool) or not isinstance(pbt.fraction, (int, float)) or not 0 <= pbt.fraction <= 0.5:
-        raise ConfigError(f"pbt.fraction must be in [0, 0.5] (the bottom part copies the top part as large), got {pbt.fraction!r}")
+        raise ConfigError(f"pbt.fraction must be in (0, 0.5] (the bottom part copies the top part as large), got {pbt.fraction!r}")
+    if pbt.fraction == 0:
+        raise ConfigError(f"pbt.fraction={pbt.fraction!r} replaces no member: PBT would never act; use a fraction in (0, 0.5] "
+                          "or drop the pbt block")
     if isinstance(pbt.fitness_window, bool) or not isinstance(pbt.fitness_window, int) or pbt.fitness_window < 1:
         raise ConfigError(f"pbt.fitness_window must be a positive integer of evaluations, got {pbt.fitness_window!r}")
+    if pbt.fitness_window * config.eval_every > pbt.interval:
+        # the evaluation at an exploit step is the replaced member's (it comes before the copy): a window of at most
+        # interval / eval_every evaluations holds a copy's own returns only
+        raise ConfigError(f"pbt.fitness_window={pbt.fitness_window} evaluations (one every eval_every={config.eval_every} steps) "
+                          f"reaches back past the exploit step before (pbt.interval={pbt.interval}), into the returns of members "
+                          f"since replaced; use fitness_window <= {pbt.interval // config.eval_every}")
+    if config.eval_episodes == 0:
+        raise ConfigError("pbt ranks members by their in-JAX evaluations, and eval_episodes=0: every member's fitness would be "
+                          "-inf; use eval_episodes >= 1")
     if not isinstance(pbt.copy_buffer, bool):
         raise ConfigError(f"pbt.copy_buffer must be True or False, got {pbt.copy_buffer!r}")
     if isinstance(pbt.seed, bool) or not isinstance(pbt.seed, int) or not 0 <= pbt.seed < 2**32:
@@ -120,6 +143,28 @@ def validate(pbt, config: Config, swept: tuple = ()) -> None:
         if not isinstance(rule, (Perturb, Resample)):
             raise ConfigError(f"pbt.explore[{name!r}] must be Perturb(low, high) or Resample(low, high), got {rule!r}")
         _validate_rule(name, rule, config)
+    if population_size is not None:
+        why = whole_population_error(population_size, config.members_per_slice)
+        if why is not None:
+            raise ConfigError(why)
+        if math.floor(pbt.fraction * population_size) == 0:
+            raise ConfigError(f"pbt.fraction={pbt.fraction!r} of the population's {population_size} members replaces none "
+                              f"(floor({pbt.fraction!r} x {population_size}) = 0): PBT would never act; use fraction >= "
+                              f"{1 / population_size:.3g} or more members")
+
+
+def whole_population_error(population_size: int, members_per_slice: int, why: str = "",
+                           advice: str = "set members_per_slice to at least {n} or shrink the population") -> str | None:
+    """The line that refuses PBT over a population run in slices of ``members_per_slice``; None if it runs in one.
+
+    PBT ranks every member against every other at once: in slices it would rank each
+    slice apart, a different run for each way of slicing the same population."""
+    size = population_size if members_per_slice <= 0 else min(members_per_slice, population_size)
+    if size >= population_size:
+        return None
+    slices = -(-population_size // size)
+    return (f"PBT runs over the whole population at once; this population is split into {slices} slices of {size} "
+            f"(members_per_slice={members_per_slice}{why}); {advice.format(n=population_size)}")
 
 
 def _validate_rule(name: str, rule, config: Config) -> None:

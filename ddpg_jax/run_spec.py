@@ -45,7 +45,7 @@ class RunSpec:
     base_seed: int = 0
     name: str = "run"
     solve_threshold: float | None = None  # None: the environment's default, if known
-    pbt: pbt.PBT | None = None  # population-based training within each slice (ddpg_jax.pbt)
+    pbt: pbt.PBT | None = None  # population-based training over the whole population, in one slice (ddpg_jax.pbt)
     schedule: pbt.Schedule | None = None  # hyperparameters every member takes at given steps (e.g. a PBT run's pbt_schedule.json)
 
     def population(self) -> Population:
@@ -53,7 +53,7 @@ class RunSpec:
         population = make_population(self.config, self.sweep, self.seeds, self.base_seed, self.sweep_mode, self.tied)
         swept = (*population.swept, *self.tied)
         if self.pbt is not None:
-            pbt.validate(self.pbt, self.config, swept)
+            pbt.validate(self.pbt, self.config, swept, population.size)
         if self.schedule is not None:
             pbt.validate_schedule(self.schedule, self.config, swept)
         if self.pbt is not None and self.schedule is not None and set(self.pbt.explore) & set(self.schedule.values):

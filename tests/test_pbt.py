@@ -87,6 +87,8 @@ def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     (dict(interval=150), "multiple of eval_every"),
     (dict(interval=400), "no exploit step"),
     (dict(fraction=0.6), "fraction must be in"),
+    (dict(fraction=0.0), "fraction=0.0 replaces no member"),
+    (dict(fitness_window=3), "reaches back past the exploit step before"),
     (dict(fitness_window=0), "fitness_window"),
     (dict(explore={}), "at least one sweepable field"),
     (dict(explore={"hidden_sizes": Perturb(1, 2)}), "static field"),
@@ -106,9 +108,48 @@ def test_a_bad_pbt_block_is_one_line(change, message):
 
 
 def test_the_block_round_trips_through_json():
-    pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=3, copy_buffer=False, seed=7)
+    pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=2, copy_buffer=False, seed=7)
     validate(pbt, CONFIG)
     assert PBT.from_json(pbt.to_json()) == pbt
+
+
+def test_the_fitness_window_may_reach_back_to_the_exploit_step_before():
+    """interval=200, eval_every=100: the last 2 evaluations are all since the last copy (the one at a copy's step is
+    the member's from before it, so 3 would count a replaced member's returns)."""
+    validate(PBT(interval=200, explore=EXPLORE, fitness_window=2), CONFIG)
+    validate(PBT(interval=300, explore=EXPLORE, fitness_window=3), CONFIG.replace(total_steps=700))
+
+
+def test_an_explored_field_may_also_be_swept():
+    """The sweep gives its starting values, PBT changes them from there (a schedule's field may not be swept: there a
+    member's value would come from both at once)."""
+    validate(PBT(interval=200, explore=EXPLORE), CONFIG, ("ou_theta", "actor_lr", "tau"), 8)
+
+
+@pytest.mark.parametrize("config, size, change, message", [
+    (CONFIG, 8, dict(fraction=0.1), "pbt.fraction=0.1 of the population's 8 members replaces none (floor(0.1 x 8) = 0)"),
+    (CONFIG, 1, dict(fraction=0.5), "pbt.fraction=0.5 of the population's 1 members replaces none"),
+    (CONFIG.replace(eval_episodes=0), 8, {}, "eval_episodes=0: every member's fitness would be -inf"),
+    (CONFIG.replace(members_per_slice=4), 8, {}, "PBT runs over the whole population at once; this population is split into "
+     "2 slices of 4 (members_per_slice=4); set members_per_slice to at least 8 or shrink the population"),
+    (CONFIG.replace(members_per_slice=3), 8, {}, "split into 3 slices of 3 (members_per_slice=3)"),
+])
+def test_a_pbt_that_could_never_act_or_would_run_in_slices_is_one_line(config, size, change, message):
+    pbt = PBT(**{**dict(interval=200, explore=EXPLORE), **change})
+    with pytest.raises(ConfigError) as info:
+        validate(pbt, config, (), size)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_run_population_refuses_a_pbt_that_could_never_act_or_would_run_in_slices():
+    population = make_population(CONFIG, seeds=8)
+    pbt = PBT(interval=200, explore=EXPLORE)
+    with pytest.raises(ConfigError, match="eval_episodes=0"):
+        driver.run_population(CONFIG.replace(eval_episodes=0), population, pbt=pbt)
+    with pytest.raises(ConfigError, match="PBT runs over the whole population at once"):
+        driver.run_population(CONFIG.replace(members_per_slice=4), population, pbt=pbt)
+    with pytest.raises(ConfigError, match="replaces none"):
+        driver.run_population(CONFIG, population, pbt=PBT(interval=200, explore=EXPLORE, fraction=0.1))
 
 
 def test_a_copy_explores_from_its_parents_values_and_inherits_the_fields_it_does_not_explore():
@@ -267,7 +308,10 @@ def same_tables(a, b, tables=("episodes", "evaluations", "losses", "divergence",
 
 
 @pytest.mark.slow
-def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer):
+def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer, monkeypatch):
+    """The machinery between chunks changes nothing by itself. (Validation refuses fraction=0, a PBT that never acts:
+    let it through here.)"""
+    monkeypatch.setattr(driver.pbt_lib, "validate", lambda *args: None)
     zero = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=PBT(interval=200, fraction=0.0, explore=EXPLORE))
     same_tables(plain_run, zero, ("episodes", "evaluations", "losses", "divergence"))
     jax.tree.map(np.testing.assert_array_equal, plain_run.params, zero.params)
@@ -487,6 +531,25 @@ def test_a_plain_run_replays_the_best_members_schedule(pbt_cli_run):
         for step, value in zip(schedule["steps"], values):
             np.testing.assert_allclose(hp[field][hp["step"] == step], value, rtol=1e-6)
     assert not (root / "replay" / "pbt.csv").exists()  # a replay explores nothing
+
+
+def test_a_pbt_run_the_memory_plan_would_split_into_slices_is_one_error_line(tmp_path, capsys):
+    """8 members and room for 4.5 (--memory-limit): PBT cannot run in slices of 4, so nothing is written; and a config
+    file's own members_per_slice below the population is refused alike."""
+    from ddpg_jax import cli, config_file, memory
+
+    (tmp_path / "pbt_cfg.py").write_text(PBT_FILE)
+    config = config_file.load_config_file(tmp_path / "pbt_cfg.py").config
+    room = int(4.5 * memory.member_estimate(make_train(config)).total)
+    for extra, expected in ((["--memory-limit", str(room)], "this population is split into 2 slices of 4 (members_per_slice=4: "
+                                                             "as many members as fit"),
+                            (["--set", "members_per_slice=5"], "split into 2 slices of 5 (members_per_slice=5); set members_per_slice "
+                                                               "to at least 8")):
+        assert cli.main([str(tmp_path / "pbt_cfg.py"), "--out", str(tmp_path / "run"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: PBT runs over the whole population at once") and err.count("\n") == 1, err
+        assert expected in err, err
+        assert not (tmp_path / "run").exists()
 
 
 def test_a_bad_pbt_block_in_a_config_file_is_one_error_line(tmp_path):
