@@ -16,11 +16,12 @@ over its last ``fitness_window`` evaluations; then
    clipped to the field's bounds.
 
 A member that diverged (non-finite losses or parameters) has fitness -inf: it is the
-first to be replaced, and never a parent.
+first to be replaced, and never a parent; once replaced, its fitness is its returns again.
 
 Where things happen: the decisions (ranks, parents, new values) are a few numbers per
-member, made on the host from the evaluation records with a seeded ``numpy`` generator
-whose state the checkpoint keeps; the copy is one jitted gather over the population's
+member, made on the host from the evaluation records with a ``numpy`` generator seeded
+afresh at each exploit step from ``seed`` and the step (:func:`change_at`: a resumed run
+redraws them exactly, with no generator state to keep); the copy is one jitted gather over the population's
 state on the device (:func:`copy_members`), so no replay buffer ever leaves it, and it
 works on a population sharded over devices. PBT ranks the whole population at once, so
 a population with PBT is never run in slices (:func:`validate` refuses one that would
