@@ -87,6 +87,8 @@ def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     (dict(interval=150), "multiple of eval_every"),
     (dict(interval=400), "no exploit step"),
     (dict(fraction=0.6), "fraction must be in"),
+    (dict(fraction=0.0), "fraction=0.0 replaces no member"),
+    (dict(fitness_window=3), "reaches back past the exploit step before"),
     (dict(fitness_window=0), "fitness_window"),
     (dict(explore={}), "at least one sweepable field"),
     (dict(explore={"hidden_sizes": Perturb(1, 2)}), "static field"),
@@ -106,9 +108,138 @@ def test_a_bad_pbt_block_is_one_line(change, message):
 
 
 def test_the_block_round_trips_through_json():
-    pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=3, copy_buffer=False, seed=7)
+    pbt = PBT(interval=200, explore=EXPLORE, fraction=0.5, fitness_window=2, copy_buffer=False, seed=7)
     validate(pbt, CONFIG)
     assert PBT.from_json(pbt.to_json()) == pbt
+
+
+def test_the_fitness_window_may_reach_back_to_the_exploit_step_before():
+    """interval=200, eval_every=100: the last 2 evaluations are all since the last copy (the one at a copy's step is
+    the member's from before it, so 3 would count a replaced member's returns)."""
+    validate(PBT(interval=200, explore=EXPLORE, fitness_window=2), CONFIG)
+    validate(PBT(interval=300, explore=EXPLORE, fitness_window=3), CONFIG.replace(total_steps=700))
+
+
+def test_an_explored_field_may_also_be_swept():
+    """The sweep gives its starting values, PBT changes them from there (a schedule's field may not be swept: there a
+    member's value would come from both at once)."""
+    validate(PBT(interval=200, explore=EXPLORE), CONFIG, ("ou_theta", "actor_lr", "tau"), 8)
+
+
+@pytest.mark.parametrize("config, size, change, message", [
+    (CONFIG, 8, dict(fraction=0.1), "pbt.fraction=0.1 of the population's 8 members replaces none (floor(0.1 x 8) = 0)"),
+    (CONFIG, 1, dict(fraction=0.5), "pbt.fraction=0.5 of the population's 1 members replaces none"),
+    (CONFIG.replace(eval_episodes=0), 8, {}, "eval_episodes=0: every member's fitness would be -inf"),
+    (CONFIG.replace(members_per_slice=4), 8, {}, "PBT runs over the whole population at once; this population is split into "
+     "2 slices of 4 (members_per_slice=4); set members_per_slice to at least 8 or shrink the population"),
+    (CONFIG.replace(members_per_slice=3), 8, {}, "split into 3 slices of 3 (members_per_slice=3)"),
+])
+def test_a_pbt_that_could_never_act_or_would_run_in_slices_is_one_line(config, size, change, message):
+    pbt = PBT(**{**dict(interval=200, explore=EXPLORE), **change})
+    with pytest.raises(ConfigError) as info:
+        validate(pbt, config, (), size)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_run_population_refuses_a_pbt_that_could_never_act_or_would_run_in_slices():
+    population = make_population(CONFIG, seeds=8)
+    pbt = PBT(interval=200, explore=EXPLORE)
+    with pytest.raises(ConfigError, match="eval_episodes=0"):
+        driver.run_population(CONFIG.replace(eval_episodes=0), population, pbt=pbt)
+    with pytest.raises(ConfigError, match="PBT runs over the whole population at once"):
+        driver.run_population(CONFIG.replace(members_per_slice=4), population, pbt=pbt)
+    with pytest.raises(ConfigError, match="replaces none"):
+        driver.run_population(CONFIG, population, pbt=PBT(interval=200, explore=EXPLORE, fraction=0.1))
+
+
+def test_a_copy_explores_from_its_parents_values_and_inherits_the_fields_it_does_not_explore():
+    """ou_theta explored by a factor of 1 (the explored value is the one it starts from); tau swept, not explored."""
+    population = make_population(CONFIG, {"ou_theta": [0.1, 0.2, 0.3, 0.4], "tau": [0.005, 0.02]})
+    hp = {name: np.asarray(getattr(population.hparams, name)) for name in SWEEPABLE_FIELDS}
+    pbt = PBT(interval=100, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0, factors=(1.0,))})
+    score = np.array([0.0, 3.0, 1.0, 4.0, 2.0, 6.0, 5.0, 7.0])  # the worst: 0 and 2 (tau 0.005); the best: 7 and 5 (tau 0.02)
+    decision = exploit_and_explore(np.random.default_rng(0), score, hp, pbt)
+    children = np.flatnonzero(decision.replaced)
+    parents = decision.parent[children]
+    assert children.tolist() == [0, 2] and set(parents.tolist()) <= {5, 7}
+    assert np.all(hp["ou_theta"][children] != hp["ou_theta"][parents]) and np.all(hp["tau"][children] != hp["tau"][parents])
+    np.testing.assert_array_equal(decision.hparams["ou_theta"][children], np.float32(hp["ou_theta"][parents]))
+    np.testing.assert_array_equal(decision.hparams["tau"][children], np.float32(hp["tau"][parents]))
+
+
+def test_siblings_copied_from_one_parent_get_keys_of_their_own():
+    """Three children of member 0 at one exploit step, and one child at two steps: every key differs."""
+    from typing import NamedTuple
+
+    class Members(NamedTuple):
+        key: jax.Array
+        buffer: jax.Array
+
+    members = Members(key=member_keys(np.arange(4)), buffer=jnp.arange(4.0))
+    child, parent = jnp.array([1, 2, 3], jnp.int32), jnp.zeros(3, jnp.int32)
+    keys = np.asarray(copy_members(members, child, parent, True, jnp.int32(100)).key)
+    later = np.asarray(copy_members(members, child, parent, True, jnp.int32(200)).key)
+    distinct = {tuple(k) for k in np.concatenate([keys, later[1:]])}
+    assert len(distinct) == 7  # the parent's own key, three siblings' at step 100, three at step 200
+
+
+def test_each_exploit_step_draws_afresh_and_the_same_step_draws_the_same():
+    """The decisions' generator is seeded with the step: two exploit steps draw different values (a resumed run
+    redraws one step's exactly)."""
+    from ddpg_jax.pbt import change_at
+
+    pbt = PBT(interval=100, fraction=0.25, explore={"actor_lr": Resample(1e-5, 1e-2, probability=1.0, log=True)})
+    live = {name: np.float32(v) for name, v in hparams_of(8).items()}
+    score = lambda: np.arange(8.0)  # noqa: E731  the same fitness at both steps
+    first, second, again = (change_at(step, live, np.arange(8), 0, pbt, None, score) for step in (100, 200, 100))
+    assert first.pbt_rows["member"].tolist() == second.pbt_rows["member"].tolist() == [0, 1]
+    assert not np.any(first.pbt_rows["actor_lr_after"] == second.pbt_rows["actor_lr_after"])
+    for column in first.pbt_rows:
+        np.testing.assert_array_equal(first.pbt_rows[column], again.pbt_rows[column])
+
+
+def test_the_pbt_table_names_parents_by_member_id():
+    """What the driver passes: the real members' population ids (here 4 to 7). A row's parent is one of them, not
+    its index among them; and pbt.csv's table keeps it."""
+    from ddpg_jax import outputs
+    from ddpg_jax.pbt import change_at
+
+    pbt = PBT(interval=100, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0)})
+    live = {name: np.float32(v) for name, v in hparams_of(4).items()}
+    change = change_at(100, live, np.arange(4, 8), 0, pbt, None, lambda: np.array([3.0, 0.0, 1.0, 2.0]))
+    assert change.pbt_rows["member"].tolist() == [5] and change.pbt_rows["parent"].tolist() == [4]
+    table = outputs.pbt_table(change.pbt_rows, make_population(CONFIG, seeds=8))
+    assert table["member"].tolist() == [5] and table["parent"].tolist() == [4] and table["seed"].tolist() == [5]
+
+
+def test_slice_fitness_is_the_mean_of_the_last_evaluations():
+    """Evaluations at 4 steps, 2 episodes each (member m's return at step t, episode e: 1000 m + t + e); window 2."""
+    from ddpg_jax.driver import slice_fitness
+
+    rows = [(m, t, e, 1000.0 * m + t + e) for m in (4, 5, 6, 7, 9) for t in (100, 200, 300, 400) for e in (0, 1)]
+    evaluations = {c: np.array([r[i] for r in rows]) for i, c in enumerate(("member", "step", "eval_episode", "return"))}
+    got = slice_fitness(evaluations, np.arange(4, 8), 2, {6, 9})  # 9 is no member of this slice
+    np.testing.assert_array_equal(got, [4350.5, 5350.5, -np.inf, 7350.5])  # steps 300 and 400; 6 diverged
+
+
+def test_the_schedule_written_is_the_best_members(tmp_path):
+    """pbt_schedule.json follows the member with the highest final evaluation (member 2 here; 0 is the worst)."""
+    import json
+    import types
+
+    from ddpg_jax import outputs
+
+    hp, pbt_rows = synthetic_tables()
+    population = make_population(CONFIG, seeds=4)
+    final = {0: -5.0, 1: 3.0, 2: 10.0, 3: 1.0}
+    evaluations = {"member": np.repeat(np.arange(4), 2), "step": np.tile([100, 200], 4), "eval_episode": np.zeros(8, int),
+                   "return": np.array([[0.0, final[m]] for m in range(4)]).reshape(-1), "length": np.full(8, 50),
+                   "terminated": np.zeros(8, bool)}
+    result = types.SimpleNamespace(hyperparameters=hp, pbt=pbt_rows, evaluations=evaluations, divergence={})
+    line = outputs.write_pbt_results(tmp_path, result, population, PBT(interval=100, explore={"ou_theta": Perturb(0.05, 1.0)}), "t")
+    written = json.loads((tmp_path / "pbt_schedule.json").read_text())
+    assert written["member"] == 2 and written["final_return"] == 10.0 and written["values"]["ou_theta"] == [pytest.approx(0.2)]
+    assert "the best member, 2 (final evaluation 10.00)" in line
 
 
 def synthetic_tables():
@@ -177,7 +308,10 @@ def same_tables(a, b, tables=("episodes", "evaluations", "losses", "divergence",
 
 
 @pytest.mark.slow
-def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer):
+def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer, monkeypatch):
+    """The machinery between chunks changes nothing by itself. (Validation refuses fraction=0, a PBT that never acts:
+    let it through here.)"""
+    monkeypatch.setattr(driver.pbt_lib, "validate", lambda *args: None)
     zero = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=PBT(interval=200, fraction=0.0, explore=EXPLORE))
     same_tables(plain_run, zero, ("episodes", "evaluations", "losses", "divergence"))
     jax.tree.map(np.testing.assert_array_equal, plain_run.params, zero.params)
@@ -249,6 +383,44 @@ def test_a_replayed_schedule_changes_the_hyperparameters_at_its_steps(plain_run,
     early = ev["step"] <= 300  # the schedule's step-0 values are the config's: the same run until step 300
     np.testing.assert_array_equal(ev["return"][early], plain["return"][early])
     assert not np.array_equal(ev["return"][~early], plain["return"][~early])
+
+
+def test_a_copy_trains_at_its_new_learning_rate_not_its_parents(run_population_of, run_trainer):
+    """actor_lr explored x100 at a copy: over the next chunk the child's actor moves several times as far as its
+    parent's (Adam's steps grow with the rate: about 10 times here), not about as far, as it would at the parent's rate
+    left in its optimiser state."""
+    population, size = run_population_of, run_population_of.size
+    control = driver._HyperparameterControl(RUN, run_trainer, PBT(interval=100, explore={"actor_lr": Perturb(1e-6, 1.0, factors=(100.0,))}),
+                                            None)
+    live = control.start(population, size)
+    hparams = control.device_hparams(population, live, size)
+    state, _ = run_trainer.chunk(run_trainer.init(member_keys(population.seeds), hparams), hparams)  # learning from step 32
+    state, live, hparams, rows = control.between_chunks(100, state, live, population, np.arange(size), size, 0,
+                                                        lambda: np.arange(float(size)))
+    children, parents = rows["pbt"]["member"], rows["pbt"]["parent"]
+    assert children.tolist() == [0, 1] and set(parents.tolist()) <= {6, 7}
+    np.testing.assert_allclose(live["actor_lr"][children], 100 * live["actor_lr"][parents], rtol=1e-6)
+    before = jax.tree.map(np.array, state.members.agent.actor)
+    state, _ = run_trainer.chunk(state, hparams)
+    after = jax.tree.map(np.array, state.members.agent.actor)
+    moved = np.concatenate([np.abs(a - b).reshape(size, -1) for a, b in zip(jax.tree.leaves(after), jax.tree.leaves(before))],
+                           axis=1).mean(axis=1)
+    for child, parent in zip(children, parents):
+        assert moved[child] > 4 * moved[parent], (moved[child], moved[parent])  # about 10 (at the parent's rate: about 1)
+
+
+@pytest.mark.slow
+def test_a_diverged_member_that_pbt_replaced_competes_again(run_trainer):
+    """Members 4-7 diverge in their first chunk (reward_scale 1e30); the first exploit step replaces them with copies of
+    0-3 (reward_scale 1 comes with the copy). At the second, their fitness is their returns again, not -inf."""
+    population = make_population(RUN, {"reward_scale": [1.0, 1e30]}, seeds=4)
+    result = driver.run_population(RUN, population, trainer=run_trainer,
+                                   pbt=PBT(interval=200, fraction=0.5, explore={"ou_theta": Perturb(0.05, 1.0)}))
+    assert sorted(result.divergence["member"].tolist()) == [4, 5, 6, 7]
+    rows = result.pbt
+    first, second = rows["step"] == 200, rows["step"] == 400
+    assert sorted(rows["member"][first].tolist()) == [4, 5, 6, 7] and np.all(rows["fitness"][first] == -np.inf)
+    assert second.sum() == 4 and np.all(np.isfinite(rows["fitness"][second])), rows
 
 
 def test_with_hparams_writes_the_learning_rates_into_the_optimiser_states():
@@ -359,6 +531,25 @@ def test_a_plain_run_replays_the_best_members_schedule(pbt_cli_run):
         for step, value in zip(schedule["steps"], values):
             np.testing.assert_allclose(hp[field][hp["step"] == step], value, rtol=1e-6)
     assert not (root / "replay" / "pbt.csv").exists()  # a replay explores nothing
+
+
+def test_a_pbt_run_the_memory_plan_would_split_into_slices_is_one_error_line(tmp_path, capsys):
+    """8 members and room for 4.5 (--memory-limit): PBT cannot run in slices of 4, so nothing is written; and a config
+    file's own members_per_slice below the population is refused alike."""
+    from ddpg_jax import cli, config_file, memory
+
+    (tmp_path / "pbt_cfg.py").write_text(PBT_FILE)
+    config = config_file.load_config_file(tmp_path / "pbt_cfg.py").config
+    room = int(4.5 * memory.member_estimate(make_train(config)).total)
+    for extra, expected in ((["--memory-limit", str(room)], "this population is split into 2 slices of 4 (members_per_slice=4: "
+                                                             "as many members as fit"),
+                            (["--set", "members_per_slice=5"], "split into 2 slices of 5 (members_per_slice=5); set members_per_slice "
+                                                               "to at least 8")):
+        assert cli.main([str(tmp_path / "pbt_cfg.py"), "--out", str(tmp_path / "run"), *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: PBT runs over the whole population at once") and err.count("\n") == 1, err
+        assert expected in err, err
+        assert not (tmp_path / "run").exists()
 
 
 def test_a_bad_pbt_block_in_a_config_file_is_one_error_line(tmp_path):
