@@ -205,7 +205,7 @@ def _check_is_npz(path: Path) -> None:
         raise CheckpointError(f"checkpoint {path} is unreadable ({e.strerror or e})") from None
     if head != b"PK\x03\x04":
         what = "empty" if not head else f"not an .npz archive (it starts with {head!r})"
-        raise CheckpointError(f"checkpoint {path} is {what}: not a checkpoint this program wrote; "
+        raise CheckpointError(f"checkpoint {path} is unreadable: {what}, not a checkpoint this program wrote; "
                               "move it away to start the run again from its beginning")
 
 

@@ -290,8 +290,8 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     if given:
         raise UsageError(f"--resume takes the run's own config.json; drop {', '.join(given)}")
     paths.check_path(args.resume, "--resume", directory=True, access=paths.READ | paths.WRITE)
-    _check_writable(args.resume)
     spec, record = read_run_dir(args.resume)
+    _check_writable(args.resume)
     if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
         raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
     try:
