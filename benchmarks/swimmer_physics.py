@@ -1,4 +1,4 @@
-"""Swimmer-v5 physics throughput: the closed form, MJX and Gymnasium, side by side in one run.
+"""Swimmer-v5 physics throughput: the closed form, MJX, MuJoCo Warp and Gymnasium, side by side in one run.
 
 Each JAX row is a jitted ``lax.scan`` of vectorised env steps (4 RK4 mj_steps each, with
 gymnax's auto-reset) on random actions, at a batch of envs; the time per vectorised step
@@ -9,6 +9,7 @@ ratios say how many Gymnasium envs one call of ours is worth.
     python benchmarks/swimmer_physics.py --batches 1,16,256,4096 --steps 1000 --mjx-steps 50
     python benchmarks/swimmer_physics.py --batches 1,4096 --unroll true,false --mjx-batches 1,256
     python benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,true --mjx-batches ''   # a GPU (kernel: physics="kernel")
+    python benchmarks/swimmer_physics.py --batches 1,256,4096,16384 --unroll kernel --mjx-batches '' --warp-batches 1,256,4096,16384
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def main(argv=None):
                         help="closed form: auto, true, false, kernel (one Pallas kernel; GPU), or a comma list of them")
     parser.add_argument("--mjx-batches", default="1,16,256", help="MJX rows (slow: keep them few); '' for none")
     parser.add_argument("--mjx-steps", type=int, default=50)
+    parser.add_argument("--warp-batches", default="", help="MuJoCo Warp rows (physics='mjx_warp'; needs warp-lang); '' for none")
+    parser.add_argument("--warp-steps", type=int, default=200)
     parser.add_argument("--gymnasium-steps", type=int, default=20_000)
     args = parser.parse_args(argv)
     header("Swimmer-v5 physics: env steps/s")
@@ -80,6 +83,8 @@ def main(argv=None):
             add("closed_form", unroll, batch, args.steps)
     for batch in (int(b) for b in args.mjx_batches.split(",") if b):
         add("mjx", None, batch, args.mjx_steps)
+    for batch in (int(b) for b in args.warp_batches.split(",") if b):
+        add("mjx_warp", None, batch, args.warp_steps)
     rows.append({"physics": "Gymnasium (C MuJoCo, Python loop)", "unroll": "-", "batch": 1, "env-steps/s": gym_rate,
                  "us per vectorised step": 1e6 / gym_rate, "x Gymnasium (1 env)": 1.0, "total s (compile + 4 runs)": 0.0})
     print_table(rows)

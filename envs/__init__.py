@@ -8,7 +8,7 @@ your own code (a module, or a config file): a run records where its environment 
 so that ``--resume``, evaluate and render in a new process register it again (:data:`SOURCES`).
 
 An environment with several physics programs (the Swimmer: its closed form compiled by
-XLA, the same as one GPU kernel, or MuJoCo MJX) lists them in ``EnvSpec.physics``;
+XLA, the same as one GPU kernel, MuJoCo MJX, or MJX on MuJoCo Warp) lists them in ``EnvSpec.physics``;
 ``make(name, physics=...)`` picks one, and ``"auto"`` (the default) lets the environment
 pick the fastest correct one for the device it runs on.
 
@@ -63,10 +63,10 @@ REGISTRY: dict[str, EnvSpec] = {
     for spec in (
         EnvSpec("MountainCarContinuous-v0", MountainCarContinuous, solve_threshold=90.0,
                 gymnasium_id="MountainCarContinuous-v0", render=render.mountain_car, fps=30),
-        # physics: the closed form compiled by XLA, the same as one Pallas kernel per env step (GPUs), or MJX
+        # physics: the closed form compiled by XLA, the same as one Pallas kernel per env step (GPUs), MJX, or MJX on MuJoCo Warp
         # (envs/swimmer.py says which to use; "auto" picks by device).
         EnvSpec("Swimmer-v5", _swimmer, solve_threshold=360.0, gymnasium_id="Swimmer-v5", render=render.swimmer, fps=25,
-                physics=("closed_form", "kernel", "mjx")),
+                physics=("closed_form", "kernel", "mjx", "mjx_warp")),
         EnvSpec("Pendulum-v1", _gymnax("Pendulum-v1"), gymnasium_id="Pendulum-v1"),
     )
 }

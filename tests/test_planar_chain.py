@@ -617,6 +617,13 @@ def test_auto_falls_back_to_mujoco_warp_or_the_xla_closed_form_with_one_warning(
     assert expected in reason and ("MuJoCo Warp" if warp else "XLA closed form") in reason
 
 
+def test_the_registry_offers_every_physics_the_swimmer_takes():
+    import envs
+    from envs import swimmer
+
+    assert envs.REGISTRY["Swimmer-v5"].physics == tuple(p for p in swimmer.PHYSICS_CHOICES if p != "auto")
+
+
 def test_mjx_warp_asked_for_where_warp_is_missing_is_one_line(fresh_choices):
     with pytest.raises(planar_chain.KernelUnavailable, match=r"physics='mjx_warp' cannot run here: .*ddpg-jax\[warp\]"):
         fresh_choices.resolve_physics("mjx_warp", planar_chain.chain_from_model(MODEL), FRAME_SKIP)
