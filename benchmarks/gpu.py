@@ -190,7 +190,7 @@ def main(argv=None):
                         required=True)
     parser.add_argument("--populations", default="1,16,128,1024,4096")
     parser.add_argument("--chunk-steps", type=int, default=1000)
-    parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx)")
+    parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx, mjx_warp)")
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
     parser.add_argument("--rejax-hidden", default="64,256")
     parser.add_argument("--json", help="also write the rows to this file")
