@@ -11,6 +11,10 @@ lock are :mod:`ddpg_jax.run_dir`'s, params/ and checkpoint.npz :mod:`ddpg_jax.ch
     summary.csv/.md     one row per combination (the .md is what the terminal shows)
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps
+    hyperparameters.csv where hyperparameters change (a schedule, PBT): each member's values from each step they changed at
+    pbt.csv             with PBT: every copy (step, member, parent, both fitnesses, each explored value before and after)
+    pbt.png             with PBT: each explored field over training, one line per member
+    pbt_schedule.json   with PBT: the best member's values along its lineage, for `schedule` in a plain run
     params/             final networks and best-evaluation actor of every member (orbax; see checkpoint.load_params)
     timings.json        wall-clock seconds of training, compile, checkpoints, progress (of the
                         last call; "run": summed over every call of a resumed run)

@@ -5,9 +5,9 @@ hinge about z, then one hinge about z per further body, with capsules in a visco
 and two limited motor joints. For such a model everything ``mj_step`` does has a short
 closed form, and this module evaluates it with scalar arithmetic only: no ``jnp.linalg``,
 no small matmuls. Compiled by XLA (:func:`step`) it is fast on a CPU; on a GPU XLA still
-splits an env step into well over a thousand small kernels (measured: 18 ms per env step
-on an H200, ``benchmarks/RESULTS.md``), so :func:`step_kernel` runs the same scalar code as
-one Pallas kernel per env step instead.
+splits an env step into well over a thousand small kernels, each launched on its own
+(``benchmarks/RESULTS.md`` has what that costs), so :func:`step_kernel` runs the same scalar
+code as one Pallas kernel per env step instead.
 
 What is computed, each as MuJoCo's computation chapter and engine sources define it
 (file names are ``src/engine/`` of MuJoCo):

@@ -13,8 +13,8 @@ experiments/README.md shows to matter:
   with 64x64 networks. Without it, 2 of 8 seeds found the gait and every seed lost it as
   the critic's Q grew; with it, the critic stays in scale and the gait holds.
 
-Eight seeds on a 2-core CPU (about 100 minutes): Gymnasium Swimmer-v5 median 359.4, mean
-357.7 [353.0, 360.7], every seed between 342 and 363 (experiments/README.md).
+Its results on Gymnasium Swimmer-v5, over how many seeds, on which device, are in
+experiments/README.md.
 
 Each agent collects its 1M environment steps from 16 Swimmers at once and takes 8
 updates per vectorised step (500k updates in all), which keeps the scan 62.5k steps long.

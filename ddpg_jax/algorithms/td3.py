@@ -22,9 +22,9 @@ The actor's phase comes from the trainer's ``step``, the population's shared upd
 computes it on every update. Each member's own count, ``AgentState.updates``, equals
 ``step + 1`` after each update under the trainer; it is each member's record (checkpoints
 carry it), not the actor's clock: batched under the vmap, a phase read from it makes the
-branch a select (``benchmarks/RESULTS.md`` times the two). Both make the same updates: bit
-for bit in the populations compared (2 to 16 members); for a single member the actor's
-step, compiled as a branch of its own, may round differently in its last bits.
+branch a select (``benchmarks/RESULTS.md`` times the two). Both make the same updates
+(``tests/test_td3.py`` compares them); a branch compiled on its own may round the actor's
+step differently in its last bits.
 """
 
 from __future__ import annotations
