@@ -166,8 +166,8 @@ ddpg_jax.checkpoint.load_params) and, while unfinished, checkpoint.npz.
 memory: members_per_slice = 0 trains as many members at once as fit the device (the plan is printed and kept in
 config.json); --memory-limit SIZE plans for devices of SIZE.
 
-exit status: 0 done; 1 with --distributed, another process of the run was lost (continue with --resume);
-2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
+exit status: 0 done; 1 a write failed (a full disk) or, with --distributed, another process was lost: the last
+checkpoint stands (continue with --resume); 2 bad input (nothing written); 3 done, but some members diverged (NaN or inf losses or
 parameters: a last warning line, summary.csv and divergence.csv say which; every result is written);
 130 stopped by Ctrl-C, SIGTERM or --time-limit, with a checkpoint (continue with --resume)."""
 
@@ -467,7 +467,7 @@ def _enable_compile_cache(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The entry point; returns the exit status (0 done, 2 bad input, 3 done with diverged members, 130 interrupted)."""
+    """The entry point; returns the exit status (0 done, 1 a write failed, 2 bad input, 3 done with diverged members, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     warnings.showwarning = _one_line_for_ours  # from the start: building the env may warn (the Swimmer's physics fallback)
     try:

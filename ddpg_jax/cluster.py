@@ -112,11 +112,7 @@ def _replicate(mesh):
 
 def any_process(flag: bool) -> bool:
     """True on every process when ``flag`` is True on any of them (a SIGTERM or a time limit reached by one)."""
-    if jax.process_count() == 1:
-        return bool(flag)
-    from jax.experimental import multihost_utils
-
-    return bool(np.any(multihost_utils.process_allgather(np.array([flag], np.bool_))))
+    return any(gather_int(int(bool(flag))))
 
 
 def gather_int(value: int) -> list[int]:

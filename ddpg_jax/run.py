@@ -13,8 +13,6 @@ import os
 import sys
 from typing import Sequence
 
-EXIT_PEER_LOST, EXIT_USAGE = 1, 2
-
 
 def _cluster_arguments(argv: Sequence[str]) -> argparse.Namespace:
     """``--distributed`` and ``--connect-timeout``, read before anything else (the full parser checks them again)."""
@@ -28,7 +26,7 @@ def _cluster_arguments(argv: Sequence[str]) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The entry point; returns the exit status (0 done, 1 another process of a --distributed run was lost, 2 bad input,
+    """The entry point; returns the exit status (0 done, 1 a write failed or a process of a --distributed run was lost, 2 bad input,
     3 done with diverged members, 130 interrupted)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     early = _cluster_arguments(argv)
@@ -39,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             cluster.initialize_distributed(timeout_s=early.connect_timeout or cluster.CONNECT_TIMEOUT_S)
         except cluster.JoinError as e:
             print(f"error: {e}", file=sys.stderr)
-            return EXIT_USAGE
+            return cluster.EXIT_CANNOT_JOIN
     from ddpg_jax import cli
 
     if not early.distributed:
@@ -54,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               "stands: continue with --resume RUN_DIR --distributed in every process", file=sys.stderr)
         sys.stderr.flush()
         sys.stdout.flush()
-        os._exit(EXIT_PEER_LOST)  # not sys.exit: jax.distributed's shutdown would wait for the lost processes, then abort
+        os._exit(cli.EXIT_FAILED)  # not sys.exit: jax.distributed's shutdown would wait for the lost processes, then abort
 
 
 if __name__ == "__main__":
