@@ -1,0 +1,5 @@
+import ddpg_jax
+config = ddpg_jax.Config(env="Pendulum-v1", total_steps=3000, eval_every=1000, hidden_sizes=(16, 16),
+                         batch_size=32, buffer_size=2000, eval_episodes=2, learning_starts=200, members_per_slice=3)
+sweep = {"actor_lr": [1e-4, 1e-3]}
+seeds = 2

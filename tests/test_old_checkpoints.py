@@ -1,0 +1,50 @@
+"""Run directories checkpointed by an earlier version resume, and finish as an uninterrupted run of that version did.
+
+``tests/data/checkpoints_960dcd5`` holds three runs interrupted by ``--time-limit`` (written by
+commit 960dcd5, the last before the checkpoint layout changed): DDPG with PBT on MountainCar
+after 3 of 6 chunks (a PBT copy done, the live hyperparameters kept), DDPG on Pendulum in two
+slices, stopped in the second (the first slice's final params kept), and TD3 on Pendulum after
+1 of 3 chunks. ``expected/`` holds the tables of the same runs left uninterrupted, written by
+that version. The config files beside them made them.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+DATA = Path(__file__).parent / "data" / "checkpoints_960dcd5"
+RUNS = ["ddpg_pbt", "ddpg", "td3"]
+
+
+def _written_with(run: Path) -> dict:
+    return json.loads((run / "config.json").read_text())["environment"]["packages"]
+
+
+@pytest.mark.parametrize("name", RUNS)
+def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrupted_results(name, tmp_path):
+    run = tmp_path / name
+    shutil.copytree(DATA / name, run, ignore=shutil.ignore_patterns("expected"))
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", "--resume", str(run), "--quiet", "--no-compile-cache"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    expected_dir = DATA / name / "expected"
+    same_jax = _written_with(DATA / name)["jax"] == importlib.metadata.version("jax")
+    for table in sorted(p.name for p in expected_dir.iterdir()):
+        got, expected = pd.read_csv(run / table), pd.read_csv(expected_dir / table)
+        assert list(got.columns) == list(expected.columns), table
+        assert len(got) == len(expected) or table == "episodes.csv", table  # another jax may end episodes elsewhere
+        if same_jax:  # the same program of the same jax: the same numbers to the last bit
+            assert (run / table).read_bytes() == (expected_dir / table).read_bytes(), table
+        else:
+            assert np.isfinite(got.select_dtypes("number").to_numpy(np.float64)).all(), table
+    assert not (run / "checkpoint.npz").exists()  # finished: params/ written, the checkpoint gone
+    assert (run / "params").is_dir()
