@@ -84,7 +84,7 @@ part_first() {  # everything #24 needs, in one call of about 7 minutes: the kern
 part_physics() {  # the closed form as one Pallas kernel per env step, at batches 1 and 4096, Gymnasium beside it
     # (the XLA programs took 18 ms per env step on an H200 and 99 s to compile: one short row of them at the end)
     run physics 120 python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel --steps 1000 \
-        --mjx-batches "" --gymnasium-steps 20000
+        --mjx-batches= --gymnasium-steps 20000
     run kernels 90 python3 benchmarks/op_profile.py --program physics --physics kernel --population 1 --steps 200 --executions 2
 }
 part_kernels() {  # kernels per env step of the XLA closed form at batch 1 (MJX: about 2,900)
@@ -126,7 +126,7 @@ part_pbt_swimmer() {  # #27 at full size: Fig. 10's grid and PBT on the Swimmer,
             train_and_bring_back "pbt_swimmer_$name-$s" "$run_dir" gymnasium_eval.csv \
                 "python3 -m ddpg_jax.evaluate $run_dir --episodes 10" \
                 python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$s" \
-                --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir" &
+                --set "physics=${PHYSICS:-auto}" ${EXTRA_SET:-} --out "$run_dir" &
         done  # each run's directory comes back as soon as it is done (a call cut short keeps those)
     done
     wait
@@ -139,7 +139,7 @@ part_pbt_swimmer_best() {  # #27: PBT from swimmer_best's recipe, 16 members x 1
     local run_dir=/tmp/pbt_swimmer_best
     RUN_LIMIT_S="${RUN_LIMIT_S:-500}" train_and_bring_back pbt_swimmer_best "$run_dir" gymnasium_eval_best.csv \
         "python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best" \
-        python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-kernel}" ${EXTRA_SET:-} --out "$run_dir"
+        python3 -m ddpg_jax.run experiments/pbt_swimmer_best.py --set "physics=${PHYSICS:-auto}" ${EXTRA_SET:-} --out "$run_dir"
 }
 
 part_warp_part() {  # one piece of warp-lang's wheel (about 150 MB: more than a call carries), carried in .warp_parts/
@@ -156,9 +156,11 @@ part_warp_part() {  # one piece of warp-lang's wheel (about 150 MB: more than a 
             && python3 -c "import warp; print('warp', warp.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
     fi
 }
-part_warp() {  # MuJoCo Warp beside the kernel and the XLA closed form, same card, same call: physics alone, then the trainer
-    run warp_physics "${WARP_S:-300}" python3 benchmarks/swimmer_physics.py --batches 1,256,4096,16384 --unroll kernel,true \
-        --mjx-batches "" --warp-batches 1,256,4096,16384 --steps 500 --warp-steps 200 --gymnasium-steps 20000
+part_warp() {  # MuJoCo Warp beside the XLA closed form, same card, same call: physics alone, then the trainer on each
+    run warp_physics "${WARP_S:-300}" python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll false \
+        --mjx-batches= --warp-batches 1,256,4096,16384 --steps 200 --warp-steps 200 --gymnasium-steps 20000
+    run closed_form_trainer "${CLOSED_FORM_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar \
+        --swimmer-physics closed_form --populations 1,1024 --chunk-steps 500
     run warp_trainer "${WARP_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics mjx_warp \
         --populations 1,1024 --chunk-steps 500
 }
@@ -206,13 +208,13 @@ part_report() {  # the report's Swimmer figures at full size and swimmer_best ov
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.15  # five trainers share the card
     # Every Swimmer here steps through the one-kernel closed form: the XLA program is launch-bound on a GPU
     # (18 ms per env step on an H200), so run part_physics first and this only if the kernel is fast.
-    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --set physics=kernel --out "$dir/swimmer_best_32" \
+    (run swimmer_best_32 560 python3 -m ddpg_jax.run experiments/swimmer_best.py --seeds 32 --set physics=${PHYSICS:-auto} --out "$dir/swimmer_best_32" \
         --quiet --time-limit 480 "&&" python3 -m ddpg_jax.evaluate "$dir/swimmer_best_32" --episodes 10) &
     if [ -d .whl_nb ]; then  # the notebooks on the same card meanwhile
         (XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 part_notebooks) &
     fi
     run report_figures 560 python3 experiments/run_all.py --out "$dir" --parallel 4 --time-limit 420 \
-        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky --set physics=kernel
+        --only fig10_swimmer_theta_sigma,fig11_swimmer,fig12_relu,fig12_leaky --set physics=${PHYSICS:-auto}
     wait
     # Everything but the checkpoints and the figures' parameters, in one file (what $OUT can carry back).
     tar -czf "$out/report.tar.gz" -C "$dir" --exclude checkpoint.npz --exclude './fig*/params' . && ls -la "$out/report.tar.gz"

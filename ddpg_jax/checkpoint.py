@@ -3,8 +3,8 @@
 Two formats for two readers:
 
 * ``checkpoint.npz`` is the driver's own resume point: every leaf of the
-  ``TrainState`` and the host-side records, flattened into named arrays of one
-  ``.npz`` file, plus a JSON ``meta`` entry. Restoring needs no pickle and no
+  ``TrainState`` and the host-side records, flattened into arrays of one ``.npz`` file,
+  each named by its path in the tree, plus a JSON ``meta`` entry. Restoring needs no pickle and no
   orbax: the leaves go back into the tree structure of a template that
   ``jax.eval_shape(trainer.init, ...)`` builds, and every shape and dtype is
   checked on the way. The file is written **atomically** (a temporary file in the
@@ -37,7 +37,8 @@ import numpy as np
 
 CHECKPOINT_FILE = "checkpoint.npz"
 PARAMS_DIR = "params"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: leaves named by tree path; 1: by position (read, and migrated by ddpg_jax.resume)
+READABLE_FORMATS = (1, 2)
 _META_KEY = "__meta__"
 _TMP_SUFFIX = ".tmp"
 _PARAMS_DIRS = rf"{re.escape(PARAMS_DIR)}(\.orbax-checkpoint-tmp-\d+)?"  # params/, or orbax's folder while it writes params/
@@ -126,10 +127,17 @@ def remove_stale_temporaries(directory: str | os.PathLike, name: str = CHECKPOIN
 
 
 # --------------------------------------------------------------------------- pytrees <-> arrays
+def leaf_name(prefix: str, path) -> str:
+    """The array name of the leaf at tree ``path``: ``prefix/`` then its keys joined by ``/`` (``state/members/agent/actor/params/Dense_0/kernel``)."""
+    return f"{prefix}/{jax.tree_util.keystr(path, simple=True, separator='/')}"
+
+
 def flatten_tree(prefix: str, tree: Any) -> dict[str, np.ndarray]:
-    """The leaves of ``tree`` as host arrays named ``prefix/00000``, ``prefix/00001``, ... in tree order."""
-    leaves = jax.tree.leaves(tree)
-    return {f"{prefix}/{i:05d}": np.asarray(jax.device_get(leaf)) for i, leaf in enumerate(leaves)}
+    """The leaves of ``tree`` as host arrays, each named by its path in the tree (:func:`leaf_name`).
+
+    Names by path, not by position: adding a field to a state changes no other leaf's name."""
+    paths_and_leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {leaf_name(prefix, path): np.asarray(jax.device_get(leaf)) for path, leaf in paths_and_leaves}
 
 
 def unflatten_tree(prefix: str, arrays: Mapping[str, np.ndarray], template: Any, leading: bool = True) -> Any:
@@ -137,23 +145,41 @@ def unflatten_tree(prefix: str, arrays: Mapping[str, np.ndarray], template: Any,
 
     ``template`` is any tree of objects with ``shape`` and ``dtype`` (e.g. the output of
     ``jax.eval_shape``). Every leaf's dtype must match, and its shape too, except the
-    leading axis when ``leading=False`` (used for per-member arrays of varying count).
+    leading axis when ``leading=False`` (used for per-member arrays of varying count). A
+    leaf the checkpoint lacks, or an array under ``prefix`` the template has no place for,
+    raises :class:`CheckpointError` naming it.
     """
     paths_and_leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-    names = sorted(k for k in arrays if k.startswith(prefix + "/"))
-    if len(names) != len(paths_and_leaves):
-        raise CheckpointError(f"checkpoint has {len(names)} arrays under {prefix!r}, the model needs {len(paths_and_leaves)}")
+    names = [leaf_name(prefix, path) for path, _ in paths_and_leaves]
+    missing = [n for n in names if n not in arrays]
+    unknown = sorted(set(k for k in arrays if k.startswith(prefix + "/")) - set(names))
+    if missing or unknown:
+        raise CheckpointError("the checkpoint does not fit this version's state: "
+                              + "; ".join(filter(None, [_few("it lacks", missing), _few("it has no place for", unknown)])))
     leaves = []
-    for i, (path, want) in enumerate(paths_and_leaves):
-        got = arrays[f"{prefix}/{i:05d}"]
+    for name, (_, want) in zip(names, paths_and_leaves):
+        got = arrays[name]
         shape_ok = got.shape == tuple(want.shape) if leading else got.shape[1:] == tuple(want.shape)[1:]
         if not shape_ok or got.dtype != np.dtype(want.dtype):
-            raise CheckpointError(
-                f"checkpoint leaf {prefix}{jax.tree_util.keystr(path)} is {got.dtype}{list(got.shape)}, "
-                f"the model needs {np.dtype(want.dtype)}{list(want.shape)}"
-            )
+            raise CheckpointError(f"checkpoint leaf {name} is {got.dtype}{list(got.shape)}, the model needs {np.dtype(want.dtype)}{list(want.shape)}")
         leaves.append(got)
     return jax.tree.unflatten(treedef, leaves)
+
+
+def unflatten_positional(prefix: str, arrays: Mapping[str, np.ndarray], template: Any) -> Any:
+    """``template``'s tree from arrays named by leaf position, ``prefix/00000``, ``prefix/00001``, ... (format 1's names)."""
+    leaves, treedef = jax.tree.flatten(template)
+    names = sorted(k for k in arrays if k.startswith(prefix + "/"))
+    if len(names) != len(leaves):
+        raise CheckpointError(f"checkpoint has {len(names)} arrays under {prefix!r}, the model needs {len(leaves)}")
+    return jax.tree.unflatten(treedef, [arrays[f"{prefix}/{i:05d}"] for i in range(len(leaves))])
+
+
+def _few(what: str, names: list[str], limit: int = 4) -> str:
+    if not names:
+        return ""
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return f"{what} {', '.join(names[:limit])}{more}"
 
 
 # --------------------------------------------------------------------------- the training checkpoint
@@ -191,8 +217,8 @@ def load_checkpoint(directory: str | os.PathLike) -> tuple[dict[str, np.ndarray]
         meta = json.loads(arrays.pop(_META_KEY).item())
     except Exception as e:  # zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError ...
         raise CheckpointError(f"checkpoint {path} is unreadable ({type(e).__name__}: {e})") from e
-    if meta.get("format") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {path} has format {meta.get('format')!r}, this version reads {FORMAT_VERSION}")
+    if meta.get("format") not in READABLE_FORMATS:
+        raise CheckpointError(f"checkpoint {path} has format {meta.get('format')!r}, this version reads {READABLE_FORMATS}")
     return arrays, meta
 
 

@@ -38,8 +38,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import envs
-from ddpg_jax import checkpoint, cluster, driver, loggers, memory, outputs, paths
+from ddpg_jax import checkpoint, cluster, driver, loggers, memory, outputs, paths, resume
 from ddpg_jax import pbt as pbt_lib
+from ddpg_jax.algorithms import ALGORITHMS
 from ddpg_jax.config import FIELDS, STATIC_FIELDS, SWEEPABLE_FIELDS, Config, ConfigError, field_doc
 from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
@@ -199,7 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         allow_abbrev=False,  # --distributed is read before this parser exists (ddpg_jax.run), and only in full
         prog="python -m ddpg_jax.run",
-        description="Train a population of DDPG or TD3 agents (seeds x swept hyperparameters) in one compiled program.",
+        description=f"Train a population of {'/'.join(name.upper() for name in ALGORITHMS)} agents (seeds x swept hyperparameters) "
+                    "in one compiled program.",
         epilog=CONFIG_FILE_HELP + "\n\n" + fields_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -398,7 +400,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
     except KeyboardInterrupt:  # the checkpoint stays until every result is written, so --resume always works
         if progress:
             progress.close()  # end the bar's line before the message
-        saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
+        saved = resume.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
         print(f"{stop.reason()} ({saved}); continue with: python -m ddpg_jax.run --resume {plan.run_dir}{resume_log_note(log)}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except checkpoint.CheckpointError as e:  # e.g. a checkpoint of another run in this directory
@@ -408,7 +410,7 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         if progress:
             progress.close()
         what = f"{e.filename}" if e.filename else "the run directory"
-        saved = driver.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
+        saved = resume.describe_checkpoint(plan.run_dir) or "no chunk finished yet"
         print(f"error: could not write {what} ({e.strerror or e}); the last checkpoint stands ({saved}): continue with "
               f"python -m ddpg_jax.run --resume {plan.run_dir} once it can be written", file=sys.stderr)
         return EXIT_FAILED
@@ -431,7 +433,7 @@ def _announce(plan: _Plan, progress: ProgressBar | None) -> None:
         if progress or line.startswith(("note:", "warning:")):
             print(line, file=sys.stderr)
     if progress:
-        resumed_from = driver.describe_checkpoint(plan.run_dir) if plan.resuming else None
+        resumed_from = resume.describe_checkpoint(plan.run_dir) if plan.resuming else None
         progress.note(
             f"{'resuming' if plan.resuming else 'training'} {plan.population.size} members x {plan.spec.config.total_steps:,} env steps"
             f"{f' ({resumed_from})' if resumed_from else ''} -> {plan.run_dir}; the first chunk includes compilation"
@@ -492,7 +494,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _one_line_for_ours(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
     """Our own warnings (a resume from an older checkpoint, the Swimmer's physics fallback) as one ``warning:`` line."""
-    if issubclass(category, (driver.ResumeWarning, envs.EnvWarning)):
+    if issubclass(category, (resume.ResumeWarning, envs.EnvWarning)):
         print(f"warning: {message}", file=sys.stderr)
     else:
         _default(message, category, filename, lineno, file, line)

@@ -16,8 +16,9 @@ smoothing, Fujimoto et al.'s scaling by ``max_action``).
 
 Defaults are the report's Table I (``../shared/seed/ddpg_report.txt``): actor lr 1e-4,
 critic lr 1e-3, two hidden layers of 256, Adam, gamma 0.99, tau 1e-2, batch 128,
-replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000. TD3's
-(policy delay 2, target noise 0.2 clipped at 0.5) are Fujimoto et al.'s (2018).
+replay 50000, OU mu 0.1, theta 0.25, max/min sigma 0.3, decay period 100000. An
+algorithm's own fields, and their defaults, are declared in its module (TD3's are
+Fujimoto et al.'s, 2018): :func:`ddpg_jax.algorithms.algorithm_fields`.
 """
 
 from __future__ import annotations
@@ -25,13 +26,14 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
 import envs
-from ddpg_jax.algorithms import ALGORITHMS
+from ddpg_jax.algorithms import ALGORITHMS, algorithm_fields
+from ddpg_jax.fields import non_negative, one_of, positive, static, sweepable, unit_closed, unit_open_closed
 
 NOISE_KINDS = ("ou", "gaussian", "epsilon", "coloured", "none")
 FLOAT32_MAX = float(np.finfo(np.float32).max)
@@ -43,42 +45,6 @@ class ConfigError(ValueError):
     """A configuration that cannot be trained; the message says which field and why."""
 
 
-def _static(default: Any, doc: str, check: Callable[[Any], str | None] | None = None):
-    return dataclasses.field(default=default, metadata={"doc": doc, "sweepable": False, "check": check})
-
-
-def _sweepable(default: float, doc: str, check: Callable[[float], str | None] | None = None):
-    return dataclasses.field(default=default, metadata={"doc": doc, "sweepable": True, "check": check})
-
-
-# Range checks return an error message, or None when the value is fine.
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _non_negative(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _unit_open_closed(v):
-    return None if 0 < v <= 1 else "must be in (0, 1]"
-
-
-def _unit_closed(v):
-    return None if 0 <= v <= 1 else "must be in [0, 1]"
-
-
-def _one_of(choices):
-    def check(v):
-        if v in choices:
-            return None
-        close = difflib.get_close_matches(str(v), [str(c) for c in choices], n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        return f"must be one of {', '.join(map(repr, choices))}{hint}"
-
-    return check
-
-
 def _env_name(v):
     if not isinstance(v, str):
         return "must be a string"
@@ -86,11 +52,11 @@ def _env_name(v):
         return None
     if (renamed := envs.renamed_message(v)) is not None:
         return renamed.replace(f"env {v!r} is now", "is now")
-    return _one_of(tuple(envs.REGISTRY))(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
+    return one_of(tuple(envs.REGISTRY))(v) + "; or 'gymnax:<id>' / 'brax:<name>'"
 
 
 def _algorithm_name(v):
-    return _one_of(tuple(ALGORITHMS))(v)  # read when checked: an algorithm registered later counts
+    return one_of(tuple(ALGORITHMS))(v)  # read when checked: an algorithm registered later counts
 
 
 def _hidden(v):
@@ -100,58 +66,53 @@ def _hidden(v):
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
-    """Everything that defines a run. See the module docstring for static vs sweepable."""
+class CommonConfig:
+    """The fields every run has, whatever its algorithm (``Config`` adds each algorithm's own after them)."""
 
     # ---- environment (static) ----
-    env: str = _static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id>, brax:<name>", _env_name)
-    physics: str = _static("auto", "the env's physics program where it has several; auto: the fastest correct one here (Swimmer-v5: closed_form, kernel, mjx, mjx_warp)")
-    num_envs: int = _static(1, "parallel environments per agent (each adds one transition per step)", _positive)
-    max_episode_steps: int = _static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", _non_negative)
+    env: str = static("MountainCarContinuous-v0", "an envs.REGISTRY id (MountainCarContinuous-v0, Swimmer-v5, Pendulum-v1), gymnax:<id>, brax:<name>", _env_name)
+    physics: str = static("auto", "the env's physics program where it has several; auto: the fastest correct one here (Swimmer-v5: closed_form, kernel, mjx, mjx_warp)")
+    num_envs: int = static(1, "parallel environments per agent (each adds one transition per step)", positive)
+    max_episode_steps: int = static(0, "episode length cap; 0 keeps the environment's own (999 MountainCar, 1000 Swimmer)", non_negative)
 
     # ---- algorithm (static) ----
-    algorithm: str = _static("ddpg", "ddpg (as in the report) or td3 (twin critics, target smoothing, delayed actor)", _algorithm_name)
-    policy_delay: int = _static(2, "td3: one actor and target update per this many critic updates (DDPG ignores it)", _positive)
+    algorithm: str = static("ddpg", "a name of ddpg_jax.algorithms.ALGORITHMS (ddpg is the report's); its own fields follow the common ones", _algorithm_name)
 
     # ---- schedule (static) ----
-    total_steps: int = _static(100_000, "environment steps per agent, summed over its num_envs envs", _positive)
-    learning_starts: int = _static(128, "environment steps before the first update (the buffer must hold a batch)", _non_negative)
-    random_steps: int = _static(0, "environment steps of uniformly random actions at the start (warm-up)", _non_negative)
-    updates_per_step: int = _static(1, "gradient updates per vectorised environment step", _positive)
-    eval_every: int = _static(5_000, "environment steps between deterministic evaluations; also the progress/checkpoint chunk", _positive)
-    eval_episodes: int = _static(5, "deterministic (noise-free) episodes per evaluation; 0 skips the in-JAX evaluation (benchmarks)", _non_negative)
+    total_steps: int = static(100_000, "environment steps per agent, summed over its num_envs envs", positive)
+    learning_starts: int = static(128, "environment steps before the first update (the buffer must hold a batch)", non_negative)
+    random_steps: int = static(0, "environment steps of uniformly random actions at the start (warm-up)", non_negative)
+    updates_per_step: int = static(1, "gradient updates per vectorised environment step", positive)
+    eval_every: int = static(5_000, "environment steps between deterministic evaluations; also the progress/checkpoint chunk", positive)
+    eval_episodes: int = static(5, "deterministic (noise-free) episodes per evaluation; 0 skips the in-JAX evaluation (benchmarks)", non_negative)
 
     # ---- networks and replay (static) ----
-    hidden_sizes: tuple = _static((256, 256), "hidden layer widths of both actor and critic", _hidden)
-    activation: str = _static("relu", "hidden activation: relu, leaky_relu (the report's Fig. 12) or tanh", _one_of(ACTIVATIONS))
-    layer_norm: bool = _static(False, "LayerNorm before each hidden activation of actor and critic (OpenAI Baselines' DDPG)")
-    batch_size: int = _static(128, "minibatch size of each update", _positive)
-    buffer_size: int = _static(50_000, "replay buffer capacity in transitions", _positive)
-    noise: str = _static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", _one_of(NOISE_KINDS))
-    members_per_slice: int = _static(
+    hidden_sizes: tuple = static((256, 256), "hidden layer widths of both actor and critic", _hidden)
+    activation: str = static("relu", "hidden activation: relu, leaky_relu (the report's Fig. 12) or tanh", one_of(ACTIVATIONS))
+    layer_norm: bool = static(False, "LayerNorm before each hidden activation of actor and critic (OpenAI Baselines' DDPG)")
+    batch_size: int = static(128, "minibatch size of each update", positive)
+    buffer_size: int = static(50_000, "replay buffer capacity in transitions", positive)
+    noise: str = static("ou", "exploration: ou, gaussian, epsilon (random actions), coloured (beta), none", one_of(NOISE_KINDS))
+    members_per_slice: int = static(
         0, "train at most this many members at once (0: all; the command line: as many as fit the device); larger populations run in slices",
-        _non_negative)
+        non_negative)
 
     # ---- optimisation (sweepable) ----
-    actor_lr: float = _sweepable(1e-4, "Adam learning rate of the actor", _positive)
-    critic_lr: float = _sweepable(1e-3, "Adam learning rate of the critic", _positive)
-    gamma: float = _sweepable(0.99, "discount factor", _unit_closed)
-    tau: float = _sweepable(1e-2, "Polyak rate of the target networks: target <- tau*online + (1-tau)*target", _unit_open_closed)
-    reward_scale: float = _sweepable(1.0, "multiplies rewards stored in the buffer (not the reported returns)", _positive)
-
-    # ---- td3's target policy smoothing (sweepable; DDPG ignores them) ----
-    policy_noise: float = _sweepable(0.2, "td3: std of the target action's Gaussian noise, in half action ranges", _non_negative)
-    noise_clip: float = _sweepable(0.5, "td3: the target action's noise is clipped to +-this, in half action ranges", _non_negative)
+    actor_lr: float = sweepable(1e-4, "Adam learning rate of the actor", positive)
+    critic_lr: float = sweepable(1e-3, "Adam learning rate of the critic", positive)
+    gamma: float = sweepable(0.99, "discount factor", unit_closed)
+    tau: float = sweepable(1e-2, "Polyak rate of the target networks: target <- tau*online + (1-tau)*target", unit_open_closed)
+    reward_scale: float = sweepable(1.0, "multiplies rewards stored in the buffer (not the reported returns)", positive)
 
     # ---- exploration (sweepable) ----
-    ou_mu: float = _sweepable(0.1, "OU mean the noise reverts to, in action units (the report's Table I: 0.1)")
-    ou_theta: float = _sweepable(0.25, "OU mean-reversion rate per step, in (0, 2)", lambda v: None if 0 < v < 2 else "must be in (0, 2)")
-    ou_max_sigma: float = _sweepable(0.3, "OU noise scale (std of each step's Gaussian increment) at the start of the decay, in action units", _non_negative)
-    ou_min_sigma: float = _sweepable(0.3, "OU noise scale after decay_period steps, in action units", _non_negative)
-    ou_decay_period: float = _sweepable(100_000.0, "env steps (summed over envs, like total_steps) over which OU sigma decays linearly from max to min", _positive)
-    gaussian_sigma: float = _sweepable(0.1, "std of Gaussian noise, and of coloured noise, in action units", _non_negative)
-    epsilon: float = _sweepable(0.1, "probability of a uniformly random action (noise='epsilon')", _unit_closed)
-    colour_beta: float = _sweepable(1.0, "coloured-noise exponent: PSD ~ 1/f^beta (0 white, 1 pink, 2 red)", lambda v: None if 0 <= v <= 4 else "must be in [0, 4]")
+    ou_mu: float = sweepable(0.1, "OU mean the noise reverts to, in action units (the report's Table I: 0.1)")
+    ou_theta: float = sweepable(0.25, "OU mean-reversion rate per step, in (0, 2)", lambda v: None if 0 < v < 2 else "must be in (0, 2)")
+    ou_max_sigma: float = sweepable(0.3, "OU noise scale (std of each step's Gaussian increment) at the start of the decay, in action units", non_negative)
+    ou_min_sigma: float = sweepable(0.3, "OU noise scale after decay_period steps, in action units", non_negative)
+    ou_decay_period: float = sweepable(100_000.0, "env steps (summed over envs, like total_steps) over which OU sigma decays linearly from max to min", positive)
+    gaussian_sigma: float = sweepable(0.1, "std of Gaussian noise, and of coloured noise, in action units", non_negative)
+    epsilon: float = sweepable(0.1, "probability of a uniformly random action (noise='epsilon')", unit_closed)
+    colour_beta: float = sweepable(1.0, "coloured-noise exponent: PSD ~ 1/f^beta (0 white, 1 pink, 2 red)", lambda v: None if 0 <= v <= 4 else "must be in [0, 4]")
 
     def __post_init__(self):
         errors = [f"{name}={getattr(self, name)!r}: {msg}" for name, msg in _field_errors(self)]
@@ -197,7 +158,14 @@ class Config:
         return d
 
 
-def _field_errors(config: Config):
+Config = dataclasses.make_dataclass(
+    "Config", algorithm_fields(), bases=(CommonConfig,), frozen=True,
+    namespace={"__module__": __name__, "__qualname__": "Config",
+               "__doc__": "Everything that defines a run: :class:`CommonConfig`'s fields, then each algorithm's own "
+                          "(its module's ``FIELDS``). See the module docstring for static vs sweepable."})
+
+
+def _field_errors(config: CommonConfig):
     """(field, message) for every field of the wrong type or out of range.
 
     An int given for a float field, or a list for a tuple field, is normalised in place

@@ -96,7 +96,7 @@ def load_actor(run_dir: str | Path, actor: str, algorithm):
 
     ``algorithm`` (a trainer's) names the saved network that acts."""
     from ddpg_jax.checkpoint import load_params
-    from ddpg_jax.driver import BEST_ACTOR
+    from ddpg_jax.resume import BEST_ACTOR
 
     if actor not in ACTORS:
         raise ValueError(f"--actor must be one of {', '.join(ACTORS)}, got {actor!r}")

@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ddpg_jax.driver import slice_size
+from ddpg_jax.slicing import slice_size
 
 HEADROOM = 0.9  # of an accelerator's free memory
 CPU_FRACTION = 0.5  # of the host's available memory, when the device is the CPU
@@ -120,7 +120,7 @@ def _units_per_sample(tree, inputs: int) -> int:
     """
     units, copies = 0, 1
     for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]:
-        if getattr(path[-1], "key", None) == "kernel" and len(leaf.shape) >= 3:
+        if path and getattr(path[-1], "key", None) == "kernel" and len(leaf.shape) >= 3:  # a bare array (a temperature) has no path
             n = math.prod(leaf.shape[1:-2])
             units, copies = units + n * leaf.shape[-1], max(copies, n)
     return units + copies * inputs

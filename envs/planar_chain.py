@@ -673,8 +673,7 @@ def kernel_unavailable_reason(device=None) -> str | None:
     """Why :func:`step_kernel` cannot run on ``device`` (default: JAX's first device), or None if it can.
 
     It needs an NVIDIA GPU of compute capability 8.0 or newer (Triton's targets) and a jax
-    whose Pallas still has its Triton backend. Whether the kernel then compiles is
-    :func:`kernel_compile_failure`'s question.
+    whose Pallas still has its Triton backend.
     """
     device = jax.devices()[0] if device is None else device
     if device.platform != "gpu":
@@ -693,31 +692,6 @@ def kernel_unavailable_reason(device=None) -> str | None:
         _import_pallas_triton()
     except ImportError as error:
         return f"this jax ({jax.__version__}) has no Pallas Triton backend ({error})"
-    return None
-
-
-def kernel_compile_failure(chain: PlanarChain, n_steps: int) -> str | None:
-    """Compile and run :func:`step_kernel` once on a few random states: None if it gives
-    :func:`step`'s result (float32 round-off), else why not, in one line.
-
-    The reference is :func:`step` on the CPU backend (its loops compile in a second or two
-    there), not on the GPU, where XLA's compile of the straight-line program is what the
-    kernel exists to avoid."""
-    rng = np.random.default_rng(0)
-    q, v = (jnp.asarray(rng.uniform(-0.5, 0.5, (3, n)), jnp.float32) for n in (chain.nq, chain.nq))
-    u = jnp.asarray(rng.uniform(-1, 1, (3, len(chain.actuator_dof))), jnp.float32)
-    try:
-        got = jax.block_until_ready(jax.jit(lambda q, v, u: step_kernel(chain, q, v, u, n_steps))(q, v, u))
-    except Exception as error:  # whatever Triton or the lowering raises: the XLA program still works
-        first_line = (str(error).strip().splitlines() or [""])[0][:200]
-        return f"the kernel failed to compile ({type(error).__name__}: {first_line})"
-    cpu = jax.devices("cpu")[0]
-    on_cpu = [jax.device_put(np.asarray(x), cpu) for x in (q, v, u)]
-    want = jax.jit(lambda q, v, u: step(chain, q, v, u, n_steps, unroll=False))(*on_cpu)
-    for name, a, b in zip(("qpos", "qvel"), got, want):
-        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-        if not np.all(np.isfinite(a)) or np.max(np.abs(a - b)) > 1e-3 * (1.0 + np.max(np.abs(b))):
-            return f"the kernel compiled but its {name} differs from the XLA program's (max {np.max(np.abs(a - b)):.3g})"
     return None
 
 

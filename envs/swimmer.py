@@ -29,11 +29,10 @@ everything else (reset, reward, observation, info, the gymnax and Brax faces) is
   models are the planar chains that :func:`envs.planar_chain.validate_chain_model` accepts.
 * ``"kernel"``: the same closed form, the same state, as one Pallas (Triton) kernel per
   env step (:func:`envs.planar_chain.step_kernel`): for NVIDIA GPUs of compute capability
-  8.0 or newer.
-* ``"auto"`` (the default): on a GPU the kernel, where it compiles and matches the closed
-  form (checked on the CPU); where it cannot run, MuJoCo Warp if ``warp-lang`` is
-  installed, else the XLA closed form, with one warning line (:func:`resolve_physics`).
-  Anywhere else the XLA closed form.
+  8.0 or newer, by name only (its Triton compile is slow: benchmarks/RESULTS.md).
+* ``"auto"`` (the default): on a GPU MuJoCo Warp if ``warp-lang`` is installed, else the
+  XLA closed form, with one warning line (:func:`auto_choice`). Anywhere else the XLA
+  closed form.
 * ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
   is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
   ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
@@ -107,10 +106,10 @@ MJX_IMPL = {"mjx": "jax", "mjx_warp": "warp"}
 
 
 class PhysicsFallbackWarning(EnvWarning):
-    """``physics="auto"`` on a GPU where the one-kernel Swimmer cannot run: MuJoCo Warp or the XLA closed form steps instead."""
+    """``physics="auto"`` on a GPU without MuJoCo Warp: the XLA closed form steps the Swimmer instead."""
 
 
-_AUTO_CHOICES: dict = {}  # (device, chain, frame_skip) -> (physics, reason): probed once per process
+_AUTO_CHOICES: dict = {}  # str(device) -> (physics, reason): decided (and warned) once per process
 
 
 def warp_unavailable_reason() -> str | None:
@@ -125,46 +124,42 @@ def warp_unavailable_reason() -> str | None:
 
 
 def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]:
-    """What ``physics="auto"`` picks on ``device`` and why, in one phrase (``config.json`` keeps both)."""
+    """What ``physics="auto"`` picks on ``device`` and why, in one phrase (``config.json`` keeps both).
+
+    On a GPU: MuJoCo Warp where it is installed, else the XLA closed form with one
+    :class:`PhysicsFallbackWarning` per process (launch-bound there: benchmarks/RESULTS.md
+    compares them). Never the one-kernel program, whose Triton compile did not finish in
+    minutes on the GPU it was tried on (benchmarks/RESULTS.md): it is ``physics="kernel"``,
+    by name. Anywhere else the XLA closed form. ``chain`` and ``frame_skip`` are unused (the
+    choice is the device's)."""
+    del chain, frame_skip
     device = jax.devices()[0] if device is None else device
     if device.platform != "gpu":
         return "closed_form", f"the closed form compiled by XLA is the fastest program on a {device.platform}"
-    key = (str(device), chain, frame_skip)
+    key = str(device)
     if key in _AUTO_CHOICES:
         return _AUTO_CHOICES[key]
-    reason = planar_chain.kernel_unavailable_reason(device) or planar_chain.kernel_compile_failure(chain, frame_skip)
+    reason = warp_unavailable_reason()
     if reason is None:
-        choice = ("kernel", "the one-kernel closed form compiled on this GPU and matched the closed form on the CPU")
-    elif warp_unavailable_reason() is None:
-        choice = ("mjx_warp", f"{reason}; MuJoCo Warp runs instead")
+        choice = ("mjx_warp", "MuJoCo Warp is the fastest program measured on a GPU")
     else:
-        choice = ("closed_form", f"{reason}; the XLA closed form runs instead")
-    _AUTO_CHOICES[key] = choice
-    if reason is not None:
+        choice = ("closed_form", f"MuJoCo Warp cannot run ({reason}); the XLA closed form runs instead")
         import warnings
 
         kind = getattr(device, "device_kind", device)
-        if choice[0] == "mjx_warp":
-            message = f"Swimmer physics='auto' on {kind}: {reason}; stepping MuJoCo Warp (physics='mjx_warp') instead"
-        else:
-            message = (f"Swimmer physics='auto' on {kind}: {reason}; stepping the XLA closed form instead, which is launch-bound "
-                       "on a GPU (about 18 ms per env step on an H200, benchmarks/RESULTS.md): install ddpg-jax[warp] for "
-                       "MuJoCo Warp, or train on the CPU with JAX_PLATFORMS=cpu")
-        warnings.warn(message, PhysicsFallbackWarning, stacklevel=4)
+        warnings.warn(f"Swimmer physics='auto' on {kind}: MuJoCo Warp is not installed, so the XLA closed form steps it, which is "
+                      "launch-bound on a GPU (see benchmarks/RESULTS.md): install ddpg-jax[warp] for MuJoCo Warp, or train on the "
+                      "CPU with JAX_PLATFORMS=cpu", PhysicsFallbackWarning, stacklevel=4)
+    _AUTO_CHOICES[key] = choice
     return choice
 
 
 def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
     """The program ``physics`` names on ``device`` (JAX's first by default): ``closed_form``, ``kernel``, ``mjx`` or ``mjx_warp``.
 
-    ``auto`` is the fastest correct program there (:func:`auto_choice`): on a GPU the
-    one-kernel closed form (:func:`envs.planar_chain.step_kernel`) once it has compiled and
-    matched the closed form, computed on the CPU, on a few states; where a GPU cannot run the
-    kernel (compute capability below 8.0, a jax without Pallas' Triton backend, a kernel
-    that fails to compile) MuJoCo Warp if it is installed, else the XLA closed form, with
-    one :class:`PhysicsFallbackWarning`, once per process. Anywhere else the XLA closed
-    form (its loops, on a CPU). ``kernel`` or ``mjx_warp`` asked for by name where it
-    cannot run is an error.
+    ``auto`` is :func:`auto_choice`'s: MuJoCo Warp on a GPU where it is installed, else the
+    XLA closed form (with one warning on a GPU). ``kernel`` or ``mjx_warp`` asked for by
+    name where it cannot run is an error.
     """
     if physics not in PHYSICS_CHOICES:
         raise ValueError(f"physics must be one of {PHYSICS_CHOICES}, got {physics!r}")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ddpg_jax import checkpoint as ckpt
-from ddpg_jax import driver
+from ddpg_jax import driver, records, resume, slicing
 from ddpg_jax.config import Config
 from ddpg_jax.population import make_population
 from ddpg_jax.train import make_train
@@ -82,9 +82,22 @@ def test_unflatten_checks_shapes_and_dtypes():
     arrays = ckpt.flatten_tree("t", {"a": np.ones((2, 3), np.float32), "b": np.zeros(2, np.uint32)})
     restored = ckpt.unflatten_tree("t", arrays, template)
     assert restored["a"].shape == (2, 3) and restored["b"].dtype == np.uint32
-    with pytest.raises(ckpt.CheckpointError, match=r"\['a'\]"):
-        ckpt.unflatten_tree("t", {**arrays, "t/00000": np.ones((2, 4), np.float32)}, template)
-    assert ckpt.unflatten_tree("t", {**arrays, "t/00000": np.ones((5, 3), np.float32)}, template, leading=False)["a"].shape == (5, 3)
+    assert sorted(arrays) == ["t/a", "t/b"]  # named by path in the tree, not by position
+    with pytest.raises(ckpt.CheckpointError, match="t/a is float32"):
+        ckpt.unflatten_tree("t", {**arrays, "t/a": np.ones((2, 4), np.float32)}, template)
+    assert ckpt.unflatten_tree("t", {**arrays, "t/a": np.ones((5, 3), np.float32)}, template, leading=False)["a"].shape == (5, 3)
+
+
+def test_a_leaf_added_to_a_state_leaves_every_other_leaf_where_it_was_and_a_missing_one_is_named():
+    before = {"actor": np.ones(2, np.float32), "opt": {"mu": np.zeros(2, np.float32)}}
+    after = {"actor": jax.ShapeDtypeStruct((2,), np.float32), "alpha": jax.ShapeDtypeStruct((), np.float32),
+             "opt": {"mu": jax.ShapeDtypeStruct((2,), np.float32)}}
+    arrays = ckpt.flatten_tree("s", before)
+    assert ckpt.flatten_tree("s", {**before, "alpha": np.float32(1)}).keys() - arrays.keys() == {"s/alpha"}
+    with pytest.raises(ckpt.CheckpointError, match="it lacks s/alpha"):
+        ckpt.unflatten_tree("s", arrays, after)
+    with pytest.raises(ckpt.CheckpointError, match="no place for s/stale"):
+        ckpt.unflatten_tree("s", {**arrays, "s/stale": np.zeros(1)}, {"actor": after["actor"], "opt": after["opt"]})
 
 
 def test_params_round_trip_through_orbax(tmp_path):
@@ -99,11 +112,11 @@ def test_params_round_trip_through_orbax(tmp_path):
 
 # --------------------------------------------------------------------------- slices
 def test_member_slices_pad_the_last_slice():
-    slices = driver.member_slices(8, 3)
+    slices = slicing.member_slices(8, 3)
     assert [s.tolist() for s, _ in slices] == [[0, 1, 2], [3, 4, 5], [6, 7, 7]]
     assert [n for _, n in slices] == [3, 3, 2]
-    assert [s.tolist() for s, _ in driver.member_slices(4, 0)] == [[0, 1, 2, 3]]
-    assert [s.tolist() for s, _ in driver.member_slices(2, 5)] == [[0, 1]]
+    assert [s.tolist() for s, _ in slicing.member_slices(4, 0)] == [[0, 1, 2, 3]]
+    assert [s.tolist() for s, _ in slicing.member_slices(2, 5)] == [[0, 1]]
 
 
 # --------------------------------------------------------------------------- resume (trains: one compile)
@@ -260,7 +273,7 @@ def test_a_finished_checkpoint_gives_the_results_without_training(tmp_path, popu
 
 
 def test_a_checkpoint_of_another_run_is_refused(tmp_path, population, trainer):
-    ckpt.save_checkpoint(tmp_path, {}, {**driver.run_fingerprint(CONFIG, population, 3), "seeds": [9] * population.size})
+    ckpt.save_checkpoint(tmp_path, {}, {**resume.run_fingerprint(CONFIG, population, 3), "seeds": [9] * population.size})
     with pytest.raises(ckpt.CheckpointError, match="another run.*seeds"):
         driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
 
@@ -283,7 +296,7 @@ def test_a_checkpoint_that_predates_a_metric_and_config_fields_resumes(tmp_path,
     ckpt.save_checkpoint(tmp_path, arrays, {k: v for k, v in meta.items() if k != "format"})
     held = arrays["records/losses/member"].size
 
-    with pytest.warns(driver.ResumeWarning, match="predates the metric.*losses.q_mean"):
+    with pytest.warns(resume.ResumeWarning, match="predates the metric.*losses.q_mean"):
         resumed = driver.run_population(CONFIG, population, checkpoint_dir=tmp_path, trainer=trainer)
     assert_resumed_from(resumed, 4)
     q_mean = resumed.losses["q_mean"]
@@ -294,8 +307,8 @@ def test_a_checkpoint_that_predates_a_metric_and_config_fields_resumes(tmp_path,
 
 
 def test_a_checkpoint_without_a_record_column_it_cannot_do_without_is_refused():
-    schema = driver.tables(make_train(CONFIG).algorithm.metrics)
-    arrays = driver.Records(schema).to_arrays()
+    schema = records.tables(make_train(CONFIG).algorithm.metrics)
+    arrays = records.Records(schema).to_arrays()
     del arrays["records/episodes/return"]
     with pytest.raises(ckpt.CheckpointError, match="has no episodes.return records"):
-        driver.Records.from_arrays(arrays, schema)
+        records.Records.from_arrays(arrays, schema)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ddpg_jax import checkpoint, cli, config_file, driver, memory, outputs, progress
+from ddpg_jax import checkpoint, cli, config_file, memory, outputs, progress, resume
 from ddpg_jax.config import FIELDS
 from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
@@ -93,7 +93,7 @@ BAD_SETS = [
     (["--set", "tau=-nan"], "tau=nan: must be a finite number"),
     (["--set", "actor_lr=1e-50"], "actor_lr=1e-50: must be > 0 in float32 (where it is 0)"),
     (["--set", "total_steps=3e9"], "total_steps=3000000000: must fit in int32"),
-    (["--memory-limit", "1KiB"], "one member needs ~123.8 KiB of device memory"),
+    (["--memory-limit", "1KiB"], "one member needs ~123.7 KiB of device memory"),
     (["--memory-limit", "lots"], "argument --memory-limit: 'lots' is not a size"),
     (["--set", "members_per_chunk=4"], "--set members_per_chunk=4: members_per_chunk was renamed members_per_slice"),
 ]
@@ -365,7 +365,7 @@ def test_a_refused_resume_writes_nothing(tmp_path, capsys):
     (run_dir / "summary.csv").unlink()
     spec, _ = cli.read_run_dir(run_dir)
     population = spec.population()
-    meta = {**driver.run_fingerprint(spec.config, population, 3), "seeds": [9] * population.size,
+    meta = {**resume.run_fingerprint(spec.config, population, 3), "seeds": [9] * population.size,
             "slice": 0, "chunks_done": 1, "num_slices": 3, "num_chunks": 3, "saved_at": "earlier"}
     checkpoint.save_checkpoint(run_dir, {}, meta)
     lock(run_dir).release()  # a run directory of this version has its lock file already
@@ -437,7 +437,7 @@ def test_a_huge_population_is_planned_before_anything_is_allocated_and_recorded_
     assert plan.record["members"]["count"] == 1_000_000 and len(json.dumps(plan.record)) < 20_000
     assert "1,000,000 members do not fit in" in plan.notes[0] and f"slices of {chosen:,}" in plan.notes[0]
     assert not out.exists()
-    assert len(driver.run_fingerprint(plan.spec.config, plan.population, chosen)["seeds"]) == 3  # a digest, not a million seeds
+    assert len(resume.run_fingerprint(plan.spec.config, plan.population, chosen)["seeds"]) == 3  # a digest, not a million seeds
 
 
 def test_a_population_too_large_for_the_host_is_one_line_before_any_array_is_built(tmp_path):
@@ -776,7 +776,5 @@ def test_compare_draws_runs_side_by_side_and_refuses_an_unfinished_one(finished_
 
 
 def test_the_drivers_resume_warning_is_one_line(capsys):
-    from ddpg_jax import driver
-
-    cli._one_line_for_ours("the checkpoint predates the metric(s) losses.q_max", driver.ResumeWarning, "driver.py", 1)
+    cli._one_line_for_ours("the checkpoint predates the metric(s) losses.q_max", resume.ResumeWarning, "resume.py", 1)
     assert capsys.readouterr().err == "warning: the checkpoint predates the metric(s) losses.q_max\n"

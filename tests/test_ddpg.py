@@ -31,10 +31,7 @@ def _agent():
     critic = {"u": jnp.array([1.0]), "v": jnp.array([2.0])}
     target_actor = {"w": jnp.array([-1.0])}
     target_critic = {"u": jnp.array([0.5]), "v": jnp.array([1.0])}
-    opt = common.make_optimizer()
-    a_opt, c_opt = opt.init(actor), opt.init(critic)
-    a_opt.hyperparams["learning_rate"] = jnp.float32(0.01)
-    c_opt.hyperparams["learning_rate"] = jnp.float32(0.1)
+    a_opt, c_opt = common.init_optimizer(actor), common.init_optimizer(critic)
     return ddpg.AgentState(actor, critic, target_actor, target_critic, a_opt, c_opt)
 
 
@@ -45,7 +42,7 @@ BATCH = Transition(
     next_obs=jnp.array([[3.0], [4.0]]),
     terminated=jnp.array([0.0, 1.0]),
 )
-HP = Config(gamma=0.9, tau=0.1, reward_scale=2.0).hparams()
+HP = Config(gamma=0.9, tau=0.1, reward_scale=2.0, actor_lr=0.01, critic_lr=0.1).hparams()
 
 
 def test_td_target_by_hand():
@@ -95,8 +92,7 @@ def test_update_by_hand():
 
 def test_learning_rates_are_per_agent_under_vmap():
     agents = jax.vmap(lambda lr: _agent()._replace())(jnp.arange(2))
-    lrs = jnp.array([0.1, 0.2])
-    agents = agents._replace(critic_opt=agents.critic_opt._replace(hyperparams={"learning_rate": lrs}))
+    hps = jax.tree.map(lambda x: jnp.stack([x, x]), HP)._replace(critic_lr=jnp.array([0.1, 0.2]))
     batch = jax.tree.map(lambda x: jnp.stack([x, x]), BATCH)
-    new, _ = jax.vmap(lambda a, b: ddpg.update(a, b, HP, LinearActor, LinearCritic))(agents, batch)
+    new, _ = jax.vmap(lambda a, b, hp: ddpg.update(a, b, hp, LinearActor, LinearCritic))(agents, batch, hps)
     np.testing.assert_allclose(new.critic["u"][:, 0], [0.9, 0.8], rtol=1e-5)

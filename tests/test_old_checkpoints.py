@@ -21,6 +21,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ddpg_jax.config import SWEEPABLE_FIELDS, Config
+
 DATA = Path(__file__).parent / "data" / "checkpoints_960dcd5"
 RUNS = ["ddpg_pbt", "ddpg", "td3"]
 
@@ -39,12 +41,17 @@ def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrup
     expected_dir = DATA / name / "expected"
     same_jax = _written_with(DATA / name)["jax"] == importlib.metadata.version("jax")
     for table in sorted(p.name for p in expected_dir.iterdir()):
-        got, expected = pd.read_csv(run / table), pd.read_csv(expected_dir / table)
-        assert list(got.columns) == list(expected.columns), table
+        got, expected = pd.read_csv(run / table, dtype=str), pd.read_csv(expected_dir / table, dtype=str)
+        added = [c for c in got.columns if c not in expected.columns]  # sweepable fields added since: every member at its default
+        assert set(added) <= set(SWEEPABLE_FIELDS) and set(expected.columns) <= set(got.columns), table
+        for name in added:
+            assert (got[name].astype(np.float32) == np.float32(getattr(Config(), name))).all(), (table, name)
+        got = got[list(expected.columns)]
         assert len(got) == len(expected) or table == "episodes.csv", table  # another jax may end episodes elsewhere
-        if same_jax:  # the same program of the same jax: the same numbers to the last bit
-            assert (run / table).read_bytes() == (expected_dir / table).read_bytes(), table
+        if same_jax:  # the same program of the same jax: the same numbers to the last digit written
+            pd.testing.assert_frame_equal(got, expected, obj=table)
         else:
-            assert np.isfinite(got.select_dtypes("number").to_numpy(np.float64)).all(), table
+            numbers = got[[c for c in got.columns if c not in ("terminated",)]].astype(np.float64)
+            assert np.isfinite(numbers.to_numpy()).all(), table
     assert not (run / "checkpoint.npz").exists()  # finished: params/ written, the checkpoint gone
     assert (run / "params").is_dir()

@@ -214,7 +214,7 @@ def test_the_pbt_table_names_parents_by_member_id():
 
 def test_slice_fitness_is_the_mean_of_the_last_evaluations():
     """Evaluations at 4 steps, 2 episodes each (member m's return at step t, episode e: 1000 m + t + e); window 2."""
-    from ddpg_jax.driver import slice_fitness
+    from ddpg_jax.hparam_changes import slice_fitness
 
     rows = [(m, t, e, 1000.0 * m + t + e) for m in (4, 5, 6, 7, 9) for t in (100, 200, 300, 400) for e in (0, 1)]
     evaluations = {c: np.array([r[i] for r in rows]) for i, c in enumerate(("member", "step", "eval_episode", "return"))}
@@ -273,7 +273,7 @@ def test_the_schedule_follows_the_lineage():
 
 
 # --------------------------------------------------------------------------- whole runs (ddpg_jax.driver)
-from ddpg_jax import driver  # noqa: E402
+from ddpg_jax import driver, hparam_changes  # noqa: E402
 
 RUN = CONFIG.replace(total_steps=500)
 RUN_PBT = PBT(interval=200, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Resample(1e-5, 1e-2, log=True)})
@@ -311,7 +311,7 @@ def same_tables(a, b, tables=("episodes", "evaluations", "losses", "divergence",
 def test_fraction_zero_is_the_run_without_pbt_bit_for_bit(plain_run, run_population_of, run_trainer, monkeypatch):
     """The machinery between chunks changes nothing by itself. (Validation refuses fraction=0, a PBT that never acts:
     let it through here.)"""
-    monkeypatch.setattr(driver.pbt_lib, "validate", lambda *args: None)
+    monkeypatch.setattr(hparam_changes.pbt_lib, "validate", lambda *args: None)
     zero = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=PBT(interval=200, fraction=0.0, explore=EXPLORE))
     same_tables(plain_run, zero, ("episodes", "evaluations", "losses", "divergence"))
     jax.tree.map(np.testing.assert_array_equal, plain_run.params, zero.params)
@@ -363,11 +363,11 @@ def test_a_pbt_run_resumes_bit_for_bit_past_its_exploit_steps(tmp_path, pbt_run,
 
 @pytest.mark.slow
 def test_a_second_pbt_run_compiles_neither_the_copy_nor_the_new_values_again(pbt_run, run_population_of, run_trainer):
-    """The exploit step's two programs are compiled once per process: a benchmark's repeat or a notebook's next run reuses them."""
-    compiled = driver._copy_members._cache_size(), driver._set_hparams._cache_size()
-    assert min(compiled) >= 1
+    """The exploit step's copy is compiled once per process: a benchmark's repeat or a notebook's next run reuses them."""
+    compiled = hparam_changes._copy_members._cache_size()
+    assert compiled >= 1
     again = driver.run_population(RUN, run_population_of, trainer=run_trainer, pbt=RUN_PBT)
-    assert (driver._copy_members._cache_size(), driver._set_hparams._cache_size()) == compiled
+    assert hparam_changes._copy_members._cache_size() == compiled
     same_tables(pbt_run, again)
 
 
@@ -389,16 +389,21 @@ def test_a_copy_trains_at_its_new_learning_rate_not_its_parents(run_population_o
     """actor_lr explored x100 at a copy: over the next chunk the child's actor moves several times as far as its
     parent's (Adam's steps grow with the rate: about 10 times here), not about as far, as it would at the parent's rate
     left in its optimiser state."""
+    from ddpg_jax.hooks import SliceView
+    from ddpg_jax.records import Records, tables
+
     population, size = run_population_of, run_population_of.size
-    control = driver._HyperparameterControl(RUN, run_trainer, PBT(interval=100, explore={"actor_lr": Perturb(1e-6, 1.0, factors=(100.0,))}),
-                                            None)
-    live = control.start(population, size)
-    hparams = control.device_hparams(population, live, size)
+    hook = hparam_changes.HyperparameterChanges(RUN, population, PBT(interval=100, explore={"actor_lr": Perturb(1e-6, 1.0, factors=(100.0,))}),
+                                                None)
+    view, records = SliceView(0, np.arange(size), size, population), Records(tables(run_trainer.algorithm.metrics, hook.tables))
+    hparams = hook.start_slice(view, population.hparams, records, None)
     state, _ = run_trainer.chunk(run_trainer.init(member_keys(population.seeds), hparams), hparams)  # learning from step 32
-    state, live, hparams, rows = control.between_chunks(100, state, live, population, np.arange(size), size, 0,
-                                                        lambda: np.arange(float(size)))
-    children, parents = rows["pbt"]["member"], rows["pbt"]["parent"]
+    records.add("evaluations", {"member": np.arange(size), "step": np.full(size, 100), "eval_episode": np.zeros(size),
+                                "return": np.arange(float(size)), "length": np.ones(size), "terminated": np.zeros(size, bool)})
+    state, hparams = hook.between_chunks(view, 100, state, hparams, records, set())  # member i's fitness is i
+    children, parents = records.table("pbt")["member"], records.table("pbt")["parent"]
     assert children.tolist() == [0, 1] and set(parents.tolist()) <= {6, 7}
+    live = hook.now
     np.testing.assert_allclose(live["actor_lr"][children], 100 * live["actor_lr"][parents], rtol=1e-6)
     before = jax.tree.map(np.array, state.members.agent.actor)
     state, _ = run_trainer.chunk(state, hparams)
@@ -423,16 +428,23 @@ def test_a_diverged_member_that_pbt_replaced_competes_again(run_trainer):
     assert second.sum() == 4 and np.all(np.isfinite(rows["fitness"][second])), rows
 
 
-def test_with_hparams_writes_the_learning_rates_into_the_optimiser_states():
+def test_an_update_takes_its_learning_rates_from_the_hyperparameters_it_is_given():
+    """What a schedule or PBT changes is ``HParams``; nothing in an agent's state holds a rate."""
     from ddpg_jax.algorithms import make as make_algorithm
     from ddpg_jax.algorithms.base import Spaces
+    from ddpg_jax.buffer import Transition
 
+    batch = Transition(obs=jnp.ones((4, 2)), action=jnp.full((4, 1), 0.5), reward=jnp.ones(4), next_obs=jnp.ones((4, 2)),
+                       terminated=jnp.zeros(4))
     for name in ("ddpg", "td3"):
-        algorithm = make_algorithm(CONFIG.replace(algorithm=name), Spaces(2, 1, (-1.0,), (1.0,)))
+        algorithm = make_algorithm(CONFIG.replace(algorithm=name, policy_delay=1), Spaces(2, 1, (-1.0,), (1.0,)))
         agent = algorithm.init(jax.random.key(0), CONFIG.hparams())
-        agent = algorithm.with_hparams(agent, CONFIG.replace(actor_lr=3e-3, critic_lr=7e-4).hparams())
-        rates = {net: float(getattr(agent, algorithm.optimizer_states[net]).hyperparams["learning_rate"]) for net in algorithm.trained}
-        assert rates == pytest.approx({algorithm.trained[0]: 3e-3, algorithm.trained[1]: 7e-4}), name
+        for actor_lr, critic_lr in [(0.0, 1e-2), (1e-2, 0.0)]:  # a rate of 0 (no Config takes it) leaves its network as it was
+            hp = CONFIG.hparams()._replace(actor_lr=jnp.float32(actor_lr), critic_lr=jnp.float32(critic_lr))
+            new, _ = algorithm.update(agent, batch, jax.random.key(1), hp, jnp.int32(0))
+            moved = {net: not all(jax.tree.leaves(jax.tree.map(np.array_equal, getattr(new, net), getattr(agent, net))))
+                     for net in algorithm.trained}
+            assert moved == {algorithm.trained[0]: actor_lr > 0, algorithm.trained[1]: critic_lr > 0}, (name, moved)
 
 
 # --------------------------------------------------------------------------- the command line

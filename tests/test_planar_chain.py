@@ -583,38 +583,26 @@ def _auto_on(device, swimmer) -> tuple[str, list]:
 
 
 @pytest.mark.parametrize("warp", [False, True], ids=["without warp", "with warp"])
-@pytest.mark.parametrize("case", ["old gpu", "no triton", "does not compile"])
-def test_auto_falls_back_to_mujoco_warp_or_the_xla_closed_form_with_one_warning(case, warp, fresh_choices, monkeypatch):
-    """``physics="auto"`` on a GPU where the kernel cannot run steps MuJoCo Warp where it is
-    installed, else the XLA closed form, and says so in exactly one warning line (with what
-    the closed form costs there and what to do instead): a GPU older than compute capability
-    8.0 (Colab's T4), a jax whose Pallas has no Triton backend, a kernel that fails to compile
-    (here: lowered for Triton on a CPU, which cannot compile it)."""
+@pytest.mark.parametrize("capability", ["7.5", "9.0"])
+def test_auto_on_a_gpu_is_mujoco_warp_where_installed_else_the_xla_closed_form_with_one_warning(capability, warp,
+                                                                                                   fresh_choices, monkeypatch):
+    """``physics="auto"`` on a GPU (Colab's T4 or a Hopper) steps MuJoCo Warp where it is
+    installed, silently; without it the XLA closed form, and says so in exactly one warning
+    line with what to do instead. It never compiles the one-kernel program."""
     swimmer = fresh_choices
     if warp:
         monkeypatch.setattr(swimmer, "warp_unavailable_reason", lambda: None)
-    device = FakeGPU("7.5" if case == "old gpu" else "9.0")
-    if case == "no triton":
-        def no_triton():
-            raise ImportError("cannot import name 'triton' from 'jax.experimental.pallas'")
-
-        monkeypatch.setattr(planar_chain, "_import_pallas_triton", no_triton)
-    if case == "does not compile":
-        monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")  # past the guard: the real lowering fails
+    monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: pytest.fail("auto compiled the kernel"))
+    device = FakeGPU(capability)
     physics, warned = _auto_on(device, swimmer)
-    assert physics == ("mjx_warp" if warp else "closed_form")
-    assert len(warned) == 1 and "\n" not in str(warned[0].message)
-    message = str(warned[0].message)
-    expected = {"old gpu": "compute capability 7.5; Triton needs 8.0", "no triton": "no Pallas Triton backend",
-                "does not compile": "failed to compile"}[case]
-    assert expected in message
-    if warp:
-        assert "MuJoCo Warp (physics='mjx_warp')" in message
-    else:
-        assert "XLA closed form" in message and "ms per env step" in message
-        assert "ddpg-jax[warp]" in message and "JAX_PLATFORMS=cpu" in message
     reason = swimmer.auto_choice(device, planar_chain.chain_from_model(MODEL), FRAME_SKIP)[1]  # what config.json keeps
-    assert expected in reason and ("MuJoCo Warp" if warp else "XLA closed form") in reason
+    if warp:
+        assert physics == "mjx_warp" and not warned and "MuJoCo Warp" in reason
+    else:
+        assert physics == "closed_form" and len(warned) == 1 and "\n" not in str(warned[0].message)
+        message = str(warned[0].message)
+        assert "XLA closed form" in message and "ddpg-jax[warp]" in message and "JAX_PLATFORMS=cpu" in message
+        assert "XLA closed form" in reason
 
 
 def test_the_registry_offers_every_physics_the_swimmer_takes():
@@ -629,15 +617,12 @@ def test_mjx_warp_asked_for_where_warp_is_missing_is_one_line(fresh_choices):
         fresh_choices.resolve_physics("mjx_warp", planar_chain.chain_from_model(MODEL), FRAME_SKIP)
 
 
-def test_auto_picks_the_kernel_where_it_compiles_and_matches(fresh_choices, monkeypatch):
-    """Where the probe compiles the kernel and it gives the XLA program's numbers, ``auto`` is
-    the kernel, with no warning (the probe here runs the interpreter in the kernel's place)."""
-    swimmer = fresh_choices
-    real = planar_chain.step_kernel
-    monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: real(*a, **{**k, "interpret": True}))
-    physics, warned = _auto_on(FakeGPU("9.0"), swimmer)
-    assert physics == "kernel" and not warned
-    assert swimmer.resolve_physics("auto", planar_chain.chain_from_model(MODEL), FRAME_SKIP, device=jax.devices("cpu")[0]) == "closed_form"
+def test_the_kernel_is_taken_by_name_where_it_can_run_and_refused_in_one_line_where_not(fresh_choices):
+    chain = planar_chain.chain_from_model(MODEL)
+    assert fresh_choices.resolve_physics("kernel", chain, FRAME_SKIP, device=FakeGPU("9.0")) == "kernel"
+    with pytest.raises(planar_chain.KernelUnavailable, match=r"compute capability 7.5; Triton needs 8.0"):
+        fresh_choices.resolve_physics("kernel", chain, FRAME_SKIP, device=FakeGPU("7.5"))
+    assert fresh_choices.resolve_physics("auto", chain, FRAME_SKIP, device=jax.devices("cpu")[0]) == "closed_form"
 
 
 @pytest.mark.slow

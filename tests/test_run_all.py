@@ -96,7 +96,7 @@ def test_the_timing_table_counts_every_call_of_a_resumed_run(tmp_path):
     (tmp_path / "x" / "summary.csv").write_text("")
     calls = [{"chunks": 100.0, "agent_steps_trained": 10}, {"chunks": 200.0, "agent_steps_trained": 20},
              {"chunks": 50.0, "agent_steps_trained": 5}]
-    from ddpg_jax.driver import run_timings
+    from ddpg_jax.resume import run_timings
 
     (tmp_path / "x" / "timings.json").write_text(json.dumps({**calls[-1], "run": run_timings(calls)}))
     assert run_all.training_time(tmp_path / "x") == (350.0, 35, 3)

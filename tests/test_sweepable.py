@@ -10,6 +10,8 @@ processes that read it and under no other.
 
 from __future__ import annotations
 
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -23,7 +25,15 @@ from ddpg_jax.noise import make_noise
 ALGORITHMS = sorted(algorithms.ALGORITHMS)
 BASE = Config(hidden_sizes=(8, 8), ou_min_sigma=0.1, ou_decay_period=200.0)  # OU sigma decays within the noise test
 SPACES = algorithms.Spaces(obs_dim=3, action_dim=2, low=(-1.0, -1.0), high=(1.0, 1.0))
-CRITIC = {"ddpg": "critic", "td3": "critics"}  # the field of the critic(s) in each algorithm's state
+
+def _own_fields(algorithm: str) -> dict:
+    """The config fields an algorithm declares itself (its module's ``FIELDS``)."""
+    return getattr(inspect.getmodule(algorithms.ALGORITHMS[algorithm]), "FIELDS", {})
+
+
+def _critic(algorithm: str) -> str:
+    """The field of the critic(s) in an algorithm's state: the trained network after the actor."""
+    return algorithms.make(BASE.replace(algorithm=algorithm), SPACES).trained[1]
 
 
 def _batch(terminated: float = 0.0, reward_scale: float = 1.0) -> Transition:
@@ -88,7 +98,7 @@ def test_actor_lr_scales_the_actors_step_only(algorithm):
     before, base, base_m = _update(algorithm, _hp(), _batch())
     _, new, m = _update(algorithm, _hp(actor_lr=2 * BASE.actor_lr), _batch())
     _assert_scaled(_step(before, new, "actor"), _step(before, base, "actor"), 2.0)  # Adam's step is linear in its rate
-    _assert_same(getattr(new, CRITIC[algorithm]), getattr(base, CRITIC[algorithm]))
+    _assert_same(getattr(new, _critic(algorithm)), getattr(base, _critic(algorithm)))
     assert float(m.critic_loss) == float(base_m.critic_loss)
 
 
@@ -96,7 +106,7 @@ def test_actor_lr_scales_the_actors_step_only(algorithm):
 def test_critic_lr_scales_the_critics_step_only(algorithm):
     before, base, base_m = _update(algorithm, _hp(), _batch())
     _, new, m = _update(algorithm, _hp(critic_lr=2 * BASE.critic_lr), _batch())
-    _assert_scaled(_step(before, new, CRITIC[algorithm]), _step(before, base, CRITIC[algorithm]), 2.0)
+    _assert_scaled(_step(before, new, _critic(algorithm)), _step(before, base, _critic(algorithm)), 2.0)
     assert float(m.critic_loss) == float(base_m.critic_loss)  # the loss is taken before the step
     assert int(new.actor_opt.count) == int(base.actor_opt.count)
 
@@ -106,9 +116,9 @@ def test_tau_moves_the_targets_only(algorithm):
     tau = 0.25
     before, base, _ = _update(algorithm, _hp(), _batch())
     _, new, _ = _update(algorithm, _hp(tau=tau), _batch())
-    for online in ("actor", CRITIC[algorithm]):
+    targets = algorithms.make(BASE.replace(algorithm=algorithm), SPACES).targets
+    for target, online in targets.items():
         _assert_same(getattr(new, online), getattr(base, online))
-        target = "target_" + online
         want = jax.tree.map(lambda o, t: tau * o + (1 - tau) * t, getattr(new, online), getattr(before, target))
         jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8), getattr(new, target), want)
         assert not _same(getattr(new, target), getattr(base, target))
@@ -126,20 +136,24 @@ def test_reward_scale_scales_the_rewards_only(algorithm):
     assert not _unchanged_update(algorithm, "reward_scale", 3.0)
 
 
+OWN_FIELDS = {  # each algorithm's own sweepable field -> a changed value
+    "policy_noise": 0.4, "noise_clip": 0.05,
+}
+
+
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_policy_noise_smooths_td3s_target_only(algorithm):
-    assert _unchanged_update(algorithm, "policy_noise", 0.4, _batch(terminated=1.0))  # no bootstrap: no target action
-    assert _unchanged_update(algorithm, "policy_noise", 0.4) == (algorithm != "td3")
-    _, a, _ = _update(algorithm, _hp(noise_clip=0.0, policy_noise=0.2), _batch())
-    _, b, _ = _update(algorithm, _hp(noise_clip=0.0, policy_noise=0.4), _batch())
+@pytest.mark.parametrize("field", sorted(OWN_FIELDS))
+def test_an_algorithms_own_field_changes_its_update_and_no_others(algorithm, field):
+    assert _unchanged_update(algorithm, field, OWN_FIELDS[field]) == (field not in _own_fields(algorithm))
+
+
+def test_td3s_smoothing_fields_act_together():
+    assert _unchanged_update("td3", "policy_noise", 0.4, _batch(terminated=1.0))  # no bootstrap: no target action
+    _, a, _ = _update("td3", _hp(noise_clip=0.0, policy_noise=0.2), _batch())
+    _, b, _ = _update("td3", _hp(noise_clip=0.0, policy_noise=0.4), _batch())
     _assert_same(a, b)  # the noise is clipped to 0: its scale is moot
-
-
-@pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_noise_clip_bounds_td3s_smoothing_only(algorithm):
-    assert _unchanged_update(algorithm, "noise_clip", 0.05) == (algorithm != "td3")
-    _, a, _ = _update(algorithm, _hp(policy_noise=0.0), _batch())
-    _, b, _ = _update(algorithm, _hp(policy_noise=0.0, noise_clip=0.05), _batch())
+    _, a, _ = _update("td3", _hp(policy_noise=0.0), _batch())
+    _, b, _ = _update("td3", _hp(policy_noise=0.0, noise_clip=0.05), _batch())
     _assert_same(a, b)  # no noise to clip
 
 
@@ -153,11 +167,13 @@ EXPLORATION = {  # field -> changed value, and the noise processes that read it
     "epsilon": (0.5, {"epsilon"}),
     "colour_beta": (2.0, {"coloured"}),
 }
-UPDATE_FIELDS = ("actor_lr", "critic_lr", "tau", "gamma", "reward_scale", "policy_noise", "noise_clip")
+UPDATE_FIELDS = ("actor_lr", "critic_lr", "tau", "gamma", "reward_scale")
 
 
 def test_every_sweepable_field_has_its_test():
-    assert set(UPDATE_FIELDS) | set(EXPLORATION) == set(SWEEPABLE_FIELDS)
+    own = {name for algorithm in ALGORITHMS for name, f in _own_fields(algorithm).items() if f.metadata["sweepable"]}
+    assert own == set(OWN_FIELDS)
+    assert set(UPDATE_FIELDS) | set(EXPLORATION) | own == set(SWEEPABLE_FIELDS)
 
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)

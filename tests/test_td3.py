@@ -34,10 +34,7 @@ def _agent(updates: int = 0):
     critics = {"u": jnp.array([[1.0], [2.0]]), "v": jnp.array([[2.0], [1.0]])}  # Q1 = s + 2a, Q2 = 2s + a
     target_actor = {"w": jnp.array([-0.2])}
     target_critics = {"u": jnp.array([[0.5], [0.3]]), "v": jnp.array([[1.0], [1.0]])}  # Q1' = 0.5s' + a', Q2' = 0.3s' + a'
-    opt = common.make_optimizer()
-    a_opt, c_opt = opt.init(actor), opt.init(critics)
-    a_opt.hyperparams["learning_rate"] = jnp.float32(0.01)
-    c_opt.hyperparams["learning_rate"] = jnp.float32(0.1)
+    a_opt, c_opt = common.init_optimizer(actor), common.init_optimizer(critics)
     return td3.AgentState(actor, critics, target_actor, target_critics, a_opt, c_opt, jnp.int32(updates))
 
 
@@ -48,7 +45,7 @@ BATCH = Transition(
     next_obs=jnp.array([[3.0], [4.0]]),
     terminated=jnp.array([0.0, 1.0]),
 )
-HP = Config(gamma=0.9, tau=0.1, reward_scale=2.0, policy_noise=0.0).hparams()  # no smoothing noise: a hand-checkable target
+HP = Config(gamma=0.9, tau=0.1, reward_scale=2.0, policy_noise=0.0, actor_lr=0.01, critic_lr=0.1).hparams()  # no smoothing noise: a hand-checkable target
 
 
 def _update(agent, policy_delay=2, hp=HP, key=0):

@@ -37,12 +37,10 @@ the divergence check and ``params/``:
 * ``metrics`` (the NamedTuple type ``update`` returns) names the columns of ``losses.csv``,
   the summary's ``final_*`` columns and the logged losses;
 * ``trained`` names the agent's fields of the networks that ``update`` steps by gradient,
-  and ``optimizer_states`` the field of each one's optimiser state;
-* ``learning_rates`` maps each trained field to the sweepable field of its learning rate,
-  which lives in its optimiser state (``optax.inject_hyperparams``): what
-  :meth:`Algorithm.with_hparams` rewrites when a member's hyperparameters change during
-  training (a schedule, population-based training). Every other hyperparameter is read
-  from ``hp`` at each step;
+  and ``optimizer_states`` the field of each one's optimiser state. Every hyperparameter,
+  learning rates included, is read from ``hp`` at each update, so a member whose values
+  change during training (a schedule, population-based training) needs nothing rewritten
+  in its state;
 * ``targets`` maps each target network's field to the trained field it follows;
 * ``networks`` (``trained`` then the targets) are the fields saved to ``params/`` and whose
   parameters the divergence check reads;
@@ -87,7 +85,6 @@ class Algorithm(NamedTuple):
     trained: tuple[str, ...]  # the agent's fields of the networks update trains by gradient
     optimizer_states: Mapping[str, str]  # trained field -> the agent's field of its optimiser state
     targets: Mapping[str, str]  # target network's field -> the trained field it follows
-    learning_rates: Mapping[str, str]  # trained field -> the sweepable field of its learning rate (in its optimiser state)
     actor: str = "actor"  # the trained field that act takes (best_actor is its best evaluation's copy)
     explore: Callable | None = None  # (agent, obs, noise_state, key, hp, noise, low, high) -> (action, noise_state); None: act + noise
     finite: Callable[[Any, Any, jax.Array], jax.Array] = all_finite  # (agent after an update, its metrics, step) -> () bool
@@ -96,16 +93,6 @@ class Algorithm(NamedTuple):
     def networks(self) -> tuple[str, ...]:
         """The agent's fields saved to ``params/`` and checked for divergence: the trained networks, then the targets."""
         return tuple(self.trained) + tuple(self.targets)
-
-    def with_hparams(self, agent, hp):
-        """``agent`` with ``hp``'s learning rates in its optimiser states (what ``init`` put there from its own ``hp``)."""
-        changes = {}
-        for network, rate in self.learning_rates.items():
-            field = self.optimizer_states[network]
-            state = getattr(agent, field)
-            hyperparams = {**state.hyperparams, "learning_rate": jnp.asarray(getattr(hp, rate), state.hyperparams["learning_rate"].dtype)}
-            changes[field] = state._replace(hyperparams=hyperparams)
-        return agent._replace(**changes)
 
     def explore_action(self, agent, obs, noise_state, key, hp, noise, low, high):
         """One environment's action in training: ``explore``, or ``act`` of the actor through the trainer's noise."""

@@ -1,7 +1,8 @@
 """What the actor-critic algorithms share: the report's networks, their optimiser, their initialisation, Polyak targets.
 
-Learning rates are sweepable, so the optimisers are ``optax.inject_hyperparams(adam)``:
-the rate lives in the optimiser state, one per member of a population.
+Learning rates are sweepable, so each is read from the member's ``HParams`` at every
+update (:func:`adam_step`), and the optimiser state holds only Adam's moments, which do not
+depend on the rate: a schedule or PBT that changes a rate changes ``HParams`` and nothing else.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ddpg_jax.algorithms.base import Hyperparameters, Spaces
+from ddpg_jax.algorithms.base import Spaces
 from ddpg_jax.networks import Actor, Critic
 
 
@@ -22,20 +23,33 @@ def report_networks(config, spaces: Spaces) -> tuple[Actor, Critic]:
     return actor, Critic(config.hidden_sizes, config.activation, config.layer_norm)
 
 
-def make_optimizer():
-    """Adam whose learning rate is a traced hyperparameter (set at init, see :func:`init_optimizer`)."""
-    return optax.inject_hyperparams(optax.adam)(learning_rate=1e-3)
+def make_optimizer() -> optax.GradientTransformation:
+    """Adam without its step size (``optax.adam`` is this, then the learning rate): :func:`adam_step` applies the rate.
+
+    Its constants are float32 scalars, so that ``1 - b2`` and the bias corrections round in
+    float32: the arithmetic of ``optax.inject_hyperparams(optax.adam)``, which held them as
+    float32 state and which earlier versions used, so results and checkpoints carry over."""
+    f32 = jnp.float32
+    return optax.scale_by_adam(b1=f32(0.9), b2=f32(0.999), eps=f32(1e-8), eps_root=f32(0.0))
 
 
-def init_optimizer(params, learning_rate: jax.Array):
-    """:func:`make_optimizer`'s state for ``params``, at a member's own ``learning_rate``."""
-    state = make_optimizer().init(params)
-    state.hyperparams["learning_rate"] = jnp.asarray(learning_rate, jnp.float32)
-    return state
+def init_optimizer(params):
+    """:func:`make_optimizer`'s state for ``params``: Adam's step count and moments."""
+    return make_optimizer().init(params)
 
 
-def init_actor_critic(key: jax.Array, actor_net, init_critic: Callable, spaces: Spaces, hp: Hyperparameters) -> tuple[Any, Any, Any, Any]:
-    """``(actor, critic, actor_opt, critic_opt)``: fresh params and their optimisers at ``hp``'s learning rates.
+def adam_step(params, grads, opt_state, learning_rate: jax.Array):
+    """One Adam step at ``learning_rate`` (a member's traced ``HParams`` value): ``(params, opt_state)`` after it.
+
+    The same arithmetic as ``optax.adam(learning_rate)``: Adam's scaled update, then its
+    learning-rate transform."""
+    updates, opt_state = make_optimizer().update(grads, opt_state, params)
+    updates, _ = optax.scale_by_learning_rate(learning_rate).update(updates, optax.EmptyState())
+    return optax.apply_updates(params, updates), opt_state
+
+
+def init_actor_critic(key: jax.Array, actor_net, init_critic: Callable, spaces: Spaces) -> tuple[Any, Any, Any, Any]:
+    """``(actor, critic, actor_opt, critic_opt)``: fresh params and their optimisers' states.
 
     ``init_critic(key, obs, action)`` builds the critic's params: ``critic_net.init`` for
     one critic, or a vmap of it for stacked copies (TD3's twins).
@@ -45,7 +59,7 @@ def init_actor_critic(key: jax.Array, actor_net, init_critic: Callable, spaces: 
     action = jnp.zeros((spaces.action_dim,), jnp.float32)
     actor = actor_net.init(k_actor, obs)
     critic = init_critic(k_critic, obs, action)
-    return actor, critic, init_optimizer(actor, hp.actor_lr), init_optimizer(critic, hp.critic_lr)
+    return actor, critic, init_optimizer(actor), init_optimizer(critic)
 
 
 def polyak(online, target, tau):

@@ -21,10 +21,9 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from ddpg_jax.algorithms.base import Algorithm, Hyperparameters, Spaces
-from ddpg_jax.algorithms.common import init_actor_critic, make_optimizer, polyak, report_networks
+from ddpg_jax.algorithms.common import adam_step, init_actor_critic, polyak, report_networks
 from ddpg_jax.buffer import Transition
 
 
@@ -62,16 +61,13 @@ def actor_loss(actor_params, critic_params, batch: Transition, actor_net, critic
 
 def update(agent: AgentState, batch: Transition, hp: Hyperparameters, actor_net, critic_net) -> tuple[AgentState, UpdateMetrics]:
     """One DDPG step on one minibatch."""
-    opt = make_optimizer()
     target = jax.lax.stop_gradient(td_target(agent, batch, hp, actor_net, critic_net))
 
     (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critic, batch, target, critic_net)
-    c_updates, critic_opt = opt.update(c_grads, agent.critic_opt, agent.critic)
-    critic = optax.apply_updates(agent.critic, c_updates)
+    critic, critic_opt = adam_step(agent.critic, c_grads, agent.critic_opt, hp.critic_lr)
 
     a_loss, a_grads = jax.value_and_grad(actor_loss)(agent.actor, critic, batch, actor_net, critic_net)
-    a_updates, actor_opt = opt.update(a_grads, agent.actor_opt, agent.actor)
-    actor = optax.apply_updates(agent.actor, a_updates)
+    actor, actor_opt = adam_step(agent.actor, a_grads, agent.actor_opt, hp.actor_lr)
 
     agent = AgentState(
         actor=actor,
@@ -89,7 +85,8 @@ def make(config, spaces: Spaces) -> Algorithm:
     actor_net, critic_net = report_networks(config, spaces)
 
     def init(key: jax.Array, hp: Hyperparameters) -> AgentState:
-        actor, critic, actor_opt, critic_opt = init_actor_critic(key, actor_net, critic_net.init, spaces, hp)
+        del hp  # no hyperparameter sets DDPG's initial state
+        actor, critic, actor_opt, critic_opt = init_actor_critic(key, actor_net, critic_net.init, spaces)
         return AgentState(actor, critic, actor, critic, actor_opt, critic_opt)
 
     def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
@@ -104,5 +101,4 @@ def make(config, spaces: Spaces) -> Algorithm:
         trained=("actor", "critic"),
         optimizer_states={"actor": "actor_opt", "critic": "critic_opt"},
         targets={"target_actor": "actor", "target_critic": "critic"},
-        learning_rates={"actor": "actor_lr", "critic": "critic_lr"},
     )

@@ -33,11 +33,18 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
+from ddpg_jax import fields
 from ddpg_jax.algorithms.base import Algorithm, Hyperparameters, Spaces
-from ddpg_jax.algorithms.common import init_actor_critic, make_optimizer, polyak, report_networks
+from ddpg_jax.algorithms.common import adam_step, init_actor_critic, polyak, report_networks
 from ddpg_jax.buffer import Transition
+
+
+FIELDS = {  # TD3's own config fields (the paper's values); DDPG ignores them
+    "policy_delay": fields.static(2, "td3: one actor and target update per this many critic updates (DDPG ignores it)", fields.positive),
+    "policy_noise": fields.sweepable(0.2, "td3: std of the target action's Gaussian noise, in half action ranges", fields.non_negative),
+    "noise_clip": fields.sweepable(0.5, "td3: the target action's noise is clipped to +-this, in half action ranges", fields.non_negative),
+}
 
 
 class AgentState(NamedTuple):
@@ -110,19 +117,16 @@ def update(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparame
 
     ``step`` is the updates taken before this one; unbatched under a vmap, the actor's branch is a real one.
     """
-    opt = make_optimizer()
     noise = smoothing_noise(key, batch.action.shape, hp, (high - low) / 2.0)
     target = jax.lax.stop_gradient(td_target(agent, batch, noise, hp, actor_net, critic_net, low, high))
 
     (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(agent.critics, batch, target, critic_net)
-    c_updates, critics_opt = opt.update(c_grads, agent.critics_opt, agent.critics)
-    critics = optax.apply_updates(agent.critics, c_updates)
+    critics, critics_opt = adam_step(agent.critics, c_grads, agent.critics_opt, hp.critic_lr)
     updates = agent.updates + 1
 
     def actor_and_targets(_):
         a_loss, a_grads = jax.value_and_grad(actor_loss)(agent.actor, critics, batch, actor_net, critic_net)
-        a_updates, actor_opt = opt.update(a_grads, agent.actor_opt, agent.actor)
-        actor = optax.apply_updates(agent.actor, a_updates)
+        actor, actor_opt = adam_step(agent.actor, a_grads, agent.actor_opt, hp.actor_lr)
         return actor, actor_opt, polyak(actor, agent.target_actor, hp.tau), polyak(critics, agent.target_critics, hp.tau), a_loss
 
     def hold(_):
@@ -149,7 +153,8 @@ def make(config, spaces: Spaces) -> Algorithm:
     low, high = jnp.asarray(spaces.low, jnp.float32), jnp.asarray(spaces.high, jnp.float32)
 
     def init(key: jax.Array, hp: Hyperparameters) -> AgentState:
-        actor, critics, actor_opt, critics_opt = init_actor_critic(key, actor_net, init_critics, spaces, hp)
+        del hp  # no hyperparameter sets TD3's initial state
+        actor, critics, actor_opt, critics_opt = init_actor_critic(key, actor_net, init_critics, spaces)
         return AgentState(actor, critics, actor, critics, actor_opt, critics_opt, jnp.zeros((), jnp.int32))
 
     def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
@@ -163,6 +168,5 @@ def make(config, spaces: Spaces) -> Algorithm:
         trained=("actor", "critics"),
         optimizer_states={"actor": "actor_opt", "critics": "critics_opt"},
         targets={"target_actor": "actor", "target_critics": "critics"},
-        learning_rates={"actor": "actor_lr", "critics": "critic_lr"},
         finite=lambda agent, metrics, step: finite(agent, metrics, step, config.policy_delay),
     )
