@@ -137,7 +137,7 @@ def test_reward_scale_scales_the_rewards_only(algorithm):
 
 
 OWN_FIELDS = {  # each algorithm's own sweepable field -> a changed value
-    "policy_noise": 0.4, "noise_clip": 0.05,
+    "policy_noise": 0.4, "noise_clip": 0.05, "alpha_lr": 3e-3, "init_alpha": 0.3,
 }
 
 

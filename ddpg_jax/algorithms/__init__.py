@@ -30,6 +30,8 @@ What a new algorithm provides (the contract, :class:`~ddpg_jax.algorithms.base.A
 
 The networks, Adam at sweepable learning rates, their initialisation and Polyak averaging
 are in :mod:`ddpg_jax.algorithms.common`; the networks themselves in :mod:`ddpg_jax.networks`.
+:mod:`ddpg_jax.algorithms.sac` is an algorithm with a network, fields and exploration of its own,
+all in its one file.
 """
 
 from __future__ import annotations
@@ -38,12 +40,13 @@ import dataclasses
 import inspect
 from typing import Callable
 
-from ddpg_jax.algorithms import ddpg, td3
+from ddpg_jax.algorithms import ddpg, sac, td3
 from ddpg_jax.algorithms.base import Algorithm, Spaces
 
 ALGORITHMS: dict[str, Callable[..., Algorithm]] = {
     "ddpg": ddpg.make,  # Lillicrap et al. (2016), as in the report
     "td3": td3.make,  # Fujimoto et al. (2018): twin critics, target smoothing, delayed actor
+    "sac": sac.make,  # Haarnoja et al. (2018): twin critics, a tanh-Gaussian actor, a learned temperature
 }
 
 
