@@ -44,9 +44,11 @@ compute_capability() {
 }
 resumable() {  # resumable RUN_DIR COMMAND...: COMMAND for a new run, --resume for one begun, nothing for one finished
     local run_dir=$1; shift
-    if [ -f "$run_dir/summary.csv" ]; then echo true
-    elif [ -f "$run_dir/config.json" ]; then echo "python3 -m ddpg_jax.run --resume $run_dir"
-    else echo "$*"; fi
+    case "$(python3 -c 'import sys; from ddpg_jax.run_files import run_status; print(run_status(sys.argv[1]))' "$run_dir")" in
+        done) echo true ;;
+        interrupted) echo "python3 -m ddpg_jax.run --resume $run_dir" ;;
+        *) echo "$*" ;;
+    esac
 }
 train_and_bring_back() {  # NAME RUN_DIR EVALUATED EVALUATE TRAIN...: train (or resume) until --time-limit; once finished
     # (summary.csv written: exit 0, or 3 with a member diverged) run EVALUATE unless RUN_DIR/EVALUATED exists; then the run's

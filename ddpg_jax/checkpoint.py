@@ -35,7 +35,8 @@ from typing import Any, Callable, Mapping
 import jax
 import numpy as np
 
-CHECKPOINT_FILE = "checkpoint.npz"
+from ddpg_jax.run_files import CHECKPOINT_FILE
+
 PARAMS_DIR = "params"
 FORMAT_VERSION = 2  # 2: leaves named by tree path; 1: by position (read, and migrated by ddpg_jax.resume)
 READABLE_FORMATS = (1, 2)

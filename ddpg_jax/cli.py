@@ -46,6 +46,7 @@ from ddpg_jax.population import HOST_BYTES_PER_MEMBER, Population
 from ddpg_jax.progress import ProgressBar, timing_lines
 from ddpg_jax.config_file import apply_overrides, load_config_file, parse_assignments
 from ddpg_jax.run_dir import RunLock, check_out_dir, claim, default_run_dir, lock
+from ddpg_jax.run_files import run_status
 from ddpg_jax.run_spec import RunSpec, UsageError, read_run_dir, record_resume, resumed_elsewhere, run_record, write_record
 from ddpg_jax.stopping import StopAtChunkBoundary
 
@@ -294,7 +295,7 @@ def _prepare_resume(args: argparse.Namespace) -> _Plan:
     paths.check_path(args.resume, "--resume", directory=True, access=paths.READ | paths.WRITE)
     spec, record = read_run_dir(args.resume)
     _check_writable(args.resume)
-    if outputs.table_csv(args.resume, "summary").exists() and not checkpoint.checkpoint_path(args.resume).exists():
+    if run_status(args.resume) == "done":
         raise UsageError(f"run {str(args.resume)!r} is already complete; nothing to resume")
     try:
         checkpoint.load_checkpoint_meta(args.resume)  # readable? (the driver checks it belongs to this run)

@@ -22,9 +22,9 @@ from typing import Any, Mapping, Sequence
 import envs
 from ddpg_jax import checkpoint, cluster, outputs, pbt, renamed
 from ddpg_jax.config import Config, ConfigError
+from ddpg_jax.run_files import CONFIG_FILE
 from ddpg_jax.population import Population, make_population, population_size
 
-CONFIG_FILE = "config.json"
 RUN_DIR_PATTERNS = (re.escape(CONFIG_FILE),)
 
 

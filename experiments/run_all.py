@@ -32,6 +32,9 @@ import time
 from pathlib import Path
 from typing import Callable
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for a run from anywhere
+from ddpg_jax.run_files import run_status  # noqa: E402  (light: no JAX in this process)
+
 HERE = Path(__file__).parent
 GRACE_S = 60.0  # past --time-limit, how long a run may take to finish its chunk before SIGINT
 
@@ -61,12 +64,8 @@ COMPARISONS = {
 
 
 def status(run_dir: Path) -> str:
-    """'done', 'interrupted' (a checkpoint to resume from) or 'new'."""
-    if (run_dir / "summary.csv").is_file():
-        return "done"
-    if (run_dir / "config.json").is_file():
-        return "interrupted"
-    return "new"
+    """'done', 'interrupted' (a checkpoint to resume from) or 'new': :func:`ddpg_jax.run_files.run_status`."""
+    return run_status(run_dir)
 
 
 def training_time(run_dir: Path) -> tuple[float, int, int] | None:

@@ -137,3 +137,21 @@ def test_a_chain_of_time_limited_calls_gives_the_unbroken_runs_tables(tmp_path, 
     for name in ("episodes.csv", "eval.csv", "losses.csv", "summary.csv", "gymnasium_eval.csv"):
         assert (chained / "a" / name).read_text() == (tmp_path / "whole" / "a" / name).read_text(), name
     assert json.loads((chained / "a" / "timings.json").read_text())["run"]["calls"] == 2
+
+
+def test_run_status_is_the_one_answer_to_is_this_run_finished(tmp_path):
+    """new, then interrupted once config.json exists, done only when the results are written and the checkpoint gone
+    (a run killed between the two is resumed, which writes its results again); the names are the writers' own."""
+    from ddpg_jax import checkpoint, outputs, run_spec
+    from ddpg_jax.run_files import run_status
+
+    run = tmp_path / "run"
+    run.mkdir()
+    assert run_status(run) == "new"
+    (run / run_spec.CONFIG_FILE).write_text("{}")
+    assert run_status(run) == "interrupted"
+    checkpoint.save_checkpoint(run, {}, {})
+    outputs.table_csv(run, "summary").write_text("combination\n")
+    assert run_status(run) == "interrupted"
+    checkpoint.remove_checkpoint(run)
+    assert run_status(run) == "done"
