@@ -49,7 +49,8 @@ class HyperparameterChanges:
             pbt_lib.validate(pbt, config, population.swept, population.size)
         if schedule is not None:
             pbt_lib.validate_schedule(schedule, config, population.swept)
-        self.config, self.pbt, self.schedule = config, pbt, schedule
+        pbt_lib.validate_ties(population.tied, pbt, schedule)
+        self.config, self.pbt, self.schedule, self.tied = config, pbt, schedule, population.tied
         self.tables = {"hyperparameters": pbt_lib.HPARAM_COLUMNS, **({"pbt": pbt_lib.pbt_columns(pbt)} if pbt else {})}
         self.fingerprint = {**({"pbt": pbt.to_json()} if pbt else {}), **({"schedule": schedule.to_json()} if schedule else {})}
         self.now: dict[str, np.ndarray] = {}  # the slice's real members' values now: field -> [n_real] float32
@@ -62,6 +63,7 @@ class HyperparameterChanges:
             self.now = {f: np.asarray(getattr(view.population.hparams, f), np.float32)[: view.n_real].copy() for f in SWEEPABLE_FIELDS}
             for name, value in (self.schedule.at(0) if self.schedule is not None else {}).items():
                 self.now[name][:] = np.float32(value)
+            self.now = pbt_lib.with_ties(self.now, self.tied)
             records.add("hyperparameters", pbt_lib.hparam_rows(0, view.members[: view.n_real], self.now))
         return self._device_hparams(view)
 
@@ -73,7 +75,8 @@ class HyperparameterChanges:
             counted = diverged - _replaced_since_diverging(records)
             return slice_fitness(records.table("evaluations"), members, self.pbt.fitness_window, counted)
 
-        change = pbt_lib.change_at(step, self.now, members, view.index, self.pbt, self.schedule, fitness, int(view.population.seeds[0]))
+        change = pbt_lib.change_at(step, self.now, members, view.index, self.pbt, self.schedule, fitness, int(view.population.seeds[0]),
+                                   self.tied)
         if change is None:
             return state, hparams
         replaced = change.parent != np.arange(view.n_real)

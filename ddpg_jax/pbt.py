@@ -382,7 +382,7 @@ class Change(NamedTuple):
 
 
 def change_at(step: int, live: Mapping[str, np.ndarray], members: np.ndarray, slice_index: int, pbt: PBT | None,
-              schedule: Schedule | None, member_fitness, first_seed: int = 0) -> Change | None:
+              schedule: Schedule | None, member_fitness, first_seed: int = 0, tied: Mapping[str, str] | None = None) -> Change | None:
     """The change after the chunk that ends at ``step`` (environment steps per member), or None.
 
     ``live`` holds the slice's hyperparameters now, ``members`` the population ids of its
@@ -390,7 +390,8 @@ def change_at(step: int, live: Mapping[str, np.ndarray], members: np.ndarray, sl
     decisions draw from ``numpy.random.default_rng([pbt.seed, first_seed, slice_index,
     step])``, ``first_seed`` the seed of the slice's first member: a resumed run redraws
     them exactly, with no generator state to keep, and a run with other seeds (another
-    ``base_seed``) is an independent PBT run."""
+    ``base_seed``) is an independent PBT run. A ``tied`` field (follower -> leader, the
+    population's ties) takes its leader's new value, as it did when the population was built."""
     hparams = {f: np.asarray(v, np.float32).copy() for f, v in live.items()}
     for name, value in (schedule.at(step) if schedule is not None else {}).items():
         hparams[name][:] = np.float32(value)
@@ -400,12 +401,30 @@ def change_at(step: int, live: Mapping[str, np.ndarray], members: np.ndarray, sl
         decision = exploit_and_explore(np.random.default_rng([pbt.seed, first_seed, slice_index, step]), score, hparams, pbt)
         parent, hparams = decision.parent, decision.hparams
         pbt_rows = exploit_rows(step, members, decision, live, pbt)
+    hparams = with_ties(hparams, tied)
     changed = np.zeros(len(members), bool)
     for f in hparams:
         changed |= hparams[f] != np.asarray(live[f], np.float32)
     if not changed.any() and np.array_equal(parent, np.arange(len(members))):
         return None
     return Change(parent, hparams, changed, pbt_rows)
+
+
+def validate_ties(tied: Mapping[str, str], pbt, schedule) -> None:
+    """A tied field follows its leader: PBT exploring it, or a schedule setting it, would break the tie."""
+    for follower, leader in tied.items():
+        for what, fields in (("PBT explores", pbt.explore if pbt else {}), ("the schedule sets", schedule.values if schedule else {})):
+            if follower in fields:
+                raise ConfigError(f"{what} {follower!r}, which is tied to {leader!r} (it takes {leader!r}'s values): "
+                                  f"set {leader!r} instead, or drop the tie")
+
+
+def with_ties(hparams: Mapping[str, np.ndarray], tied: Mapping[str, str] | None) -> dict:
+    """``hparams`` with each tied field (follower -> leader) set to its leader's values."""
+    hparams = dict(hparams)
+    for follower, leader in (tied or {}).items():
+        hparams[follower] = np.asarray(hparams[leader], np.float32).copy()
+    return hparams
 
 
 def exploit_rows(step: int, members: np.ndarray, decision: Decision, before: Mapping[str, np.ndarray], pbt: PBT) -> dict:

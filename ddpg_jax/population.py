@@ -36,6 +36,7 @@ class Population:
     combination: np.ndarray  # [P] index into ``combinations``
     combinations: list  # [C] dicts of the swept values
     swept: tuple  # names of the swept fields, in sweep order
+    tied: dict = dataclasses.field(default_factory=dict)  # follower -> leader: a field that takes another's value
 
     @property
     def size(self) -> int:
@@ -161,4 +162,5 @@ def make_population(
         combination=combination,
         combinations=combos,
         swept=names,
+        tied=tied,
     )

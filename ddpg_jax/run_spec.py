@@ -56,6 +56,7 @@ class RunSpec:
             pbt.validate(self.pbt, self.config, swept, population.size)
         if self.schedule is not None:
             pbt.validate_schedule(self.schedule, self.config, swept)
+        pbt.validate_ties(self.tied, self.pbt, self.schedule)
         if self.pbt is not None and self.schedule is not None and set(self.pbt.explore) & set(self.schedule.values):
             raise ConfigError(f"{sorted(set(self.pbt.explore) & set(self.schedule.values))[0]!r} is both explored by pbt and set by the schedule")
         return population

@@ -2,7 +2,7 @@
 
 Fig. 10 (fig10_swimmer_theta_sigma.py) compares six fixed arms, theta {0.15, 0.25} x sigma
 {0.3, 0.6, 0.9}, over 100 episodes. Here 18 members start from Table I's theta 0.25 and
-sigma 0.3 and PBT explores theta, sigma (max and min tied by exploring both) and both
+sigma 0.3 and PBT explores theta, sigma (max and min each on its own, from equal starts) and both
 learning rates every 10,000 steps: the same agent-steps as Fig. 10's grid at 3 seeds an arm
 (18 members, 100k steps each). Compare the best member of each on Gymnasium
 (``experiments/README.md`` runs both three times, with other seeds):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
 
 import jax
 import numpy as np
@@ -15,10 +13,6 @@ from ddpg_jax.config import Config
 from ddpg_jax.population import make_population
 from ddpg_jax.train import make_train
 
-# Compiles are the slow part on CPU: keep them on disk so that every test module (and
-# the CLI, which builds its own trainer) compiles this config once per machine.
-if jax.config.jax_compilation_cache_dir is None:
-    jax.config.update("jax_compilation_cache_dir", str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache"))
 
 # 8 members in slices of 3 (the last padded), 3 chunks each: 9 chunks in all.
 CONFIG = Config(

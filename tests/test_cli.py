@@ -24,8 +24,6 @@ from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
 
 # See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
-if jax.config.jax_compilation_cache_dir is None:
-    jax.config.update("jax_compilation_cache_dir", str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache"))
 
 TINY = """\
 from ddpg_jax import Config
@@ -393,7 +391,7 @@ def test_claims_are_exclusive_and_default_names_unique(tmp_path):
 @pytest.mark.slow
 def test_runs_launched_together_without_out_get_one_directory_each(tmp_path):
     config = write_config(tmp_path, REWARD_SCALES % "2.0")  # the program of the divergence test below: one compile for both
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    env = dict(os.environ)  # conftest's JAX_COMPILATION_CACHE_DIR included
     taus = ["0.01", "0.02", "0.03"]
     procs = [subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(config), "--set", f"tau={tau}", "--quiet"],
                               cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for tau in taus]
@@ -574,7 +572,7 @@ def test_a_population_larger_than_the_device_is_sliced_automatically(tmp_path, c
 def test_sigterm_stops_at_the_next_chunk_boundary_and_the_resume_is_bit_identical(tmp_path, capsys, finished_run):
     """What a scheduler (SLURM's preemption, a job's time limit) sends: stop after the chunk in progress, checkpointed."""
     out = tmp_path / "run"
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": jax.config.jax_compilation_cache_dir}
+    env = dict(os.environ)  # conftest's JAX_COMPILATION_CACHE_DIR included
     proc = subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(write_config(tmp_path)), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     lines = []

@@ -9,8 +9,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -266,7 +264,7 @@ sys.exit(cli.main(sys.argv[3:]))
 def test_killed_anywhere_and_resumed_the_event_files_hold_each_step_once(tmp_path, members_per_slice, every, kill_at, when):
     (tmp_path / "cfg.py").write_text(FOUR_CHUNKS.replace("eval_episodes=2)", f"eval_episodes=2, members_per_slice={members_per_slice})"))
     out = tmp_path / "run"
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache")}  # test_cli's
+    env = dict(os.environ)  # conftest's JAX_COMPILATION_CACHE_DIR included
     killed = subprocess.run([sys.executable, "-c", KILLED_AT_A_CHECKPOINT, str(kill_at), when, str(tmp_path / "cfg.py"), "--out", str(out),
                              "--quiet", "--log", "tensorboard", "--checkpoint-every", str(every)], capture_output=True, text=True, timeout=600, env=env)
     assert killed.returncode == -signal.SIGKILL, killed.stderr

@@ -1,15 +1,11 @@
 """Memory planning: a member's estimate against XLA's own accounting, and the slices a budget gives."""
 
-import tempfile
-from pathlib import Path
 
 import jax
 import pytest
 
 from ddpg_jax import Config, make_population, make_train, member_keys, memory
 
-if jax.config.jax_compilation_cache_dir is None:  # see test_checkpoint.py
-    jax.config.update("jax_compilation_cache_dir", str(Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache"))
 
 TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
               max_episode_steps=200, eval_episodes=2)

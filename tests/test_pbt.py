@@ -570,3 +570,24 @@ def test_a_bad_pbt_block_in_a_config_file_is_one_error_line(tmp_path):
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 2 and err.count("\n") == 1 and err.startswith("error: ") and "multiple of eval_every" in err, err
     assert not (tmp_path / "bad").exists()
+
+
+# --------------------------------------------------------------------------- tied fields
+def test_a_tied_field_follows_its_leader_through_every_exploit_step(run_trainer):
+    """``tied = {"ou_min_sigma": "ou_max_sigma"}`` (a constant OU sigma) with PBT exploring ou_max_sigma: every member's
+    ou_min_sigma equals its ou_max_sigma at every step, and PBT did move them."""
+    population = make_population(RUN, {"ou_max_sigma": [0.2, 0.4]}, seeds=4, tied={"ou_min_sigma": "ou_max_sigma"})
+    result = driver.run_population(RUN, population, trainer=run_trainer,
+                                   pbt=PBT(interval=200, fraction=0.25, explore={"ou_max_sigma": Perturb(0.05, 1.0, factors=(0.5, 2.0))}))
+    rows = result.hyperparameters
+    np.testing.assert_array_equal(rows["ou_min_sigma"], rows["ou_max_sigma"])
+    assert set(np.round(rows["ou_max_sigma"], 4).tolist()) - {0.2, 0.4}, rows  # values beyond the starting two
+
+
+@pytest.mark.parametrize("block", ["pbt", "schedule"])
+def test_exploring_or_scheduling_a_tied_field_is_refused_in_one_line(block):
+    population = make_population(RUN, {"ou_max_sigma": [0.2, 0.4]}, seeds=4, tied={"ou_min_sigma": "ou_max_sigma"})
+    kwargs = ({"pbt": PBT(interval=200, explore={"ou_min_sigma": Perturb(0.05, 1.0)})} if block == "pbt"
+              else {"schedule": Schedule.from_json({"steps": [0, 200], "values": {"ou_min_sigma": [0.3, 0.2]}})})
+    with pytest.raises(ConfigError, match="'ou_min_sigma', which is tied to 'ou_max_sigma'.*set 'ou_max_sigma' instead"):
+        driver.run_population(RUN, population, **kwargs)

@@ -1,0 +1,39 @@
+"""The test suite's two tiers and its one compile cache.
+
+* ``python -m pytest -n 2`` runs the quick tier: every test not marked ``slow``, the loop a
+  contributor runs between two edits;
+* ``python -m pytest -n 2 --all`` runs the whole suite: what CI runs, the README's command.
+  (``-m EXPRESSION`` picks tests by marker as usual, and then takes precedence.)
+
+Compiled programs are kept on disk in one place for every test module and for every
+command-line process a test starts (``JAX_COMPILATION_CACHE_DIR`` is exported to them), so
+each program compiles once per machine, not once per module or process.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import jax
+
+XLA_CACHE = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR") or Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache")
+
+
+def pytest_addoption(parser):
+    parser.addoption("--all", action="store_true", help="the whole suite: the slow tests too")
+
+
+def pytest_configure(config):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(XLA_CACHE)  # the command-line processes the tests start
+    jax.config.update("jax_compilation_cache_dir", str(XLA_CACHE))
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--all") or config.getoption("markexpr"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
