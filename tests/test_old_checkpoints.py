@@ -24,7 +24,7 @@ import pytest
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
 
 DATA = Path(__file__).parent / "data" / "checkpoints_960dcd5"
-RUNS = ["ddpg_pbt", "ddpg", "td3"]
+RUNS = [pytest.param("ddpg_pbt", marks=pytest.mark.slow), "ddpg", pytest.param("td3", marks=pytest.mark.slow)]  # the quick tier resumes one
 
 
 def _written_with(run: Path) -> dict:

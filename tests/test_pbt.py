@@ -428,6 +428,7 @@ def test_a_diverged_member_that_pbt_replaced_competes_again(run_trainer):
     assert second.sum() == 4 and np.all(np.isfinite(rows["fitness"][second])), rows
 
 
+@pytest.mark.slow
 def test_an_update_takes_its_learning_rates_from_the_hyperparameters_it_is_given():
     """What a schedule or PBT changes is ``HParams``; nothing in an agent's state holds a rate."""
     from ddpg_jax.algorithms import make as make_algorithm

@@ -297,6 +297,7 @@ def load_actor():
     return lambda obs: np.asarray(apply(params, jnp.asarray(obs, jnp.float64)), np.float64)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.exists(ACTOR_FILE), reason="no trained actor committed")
 def test_trained_gait_lands_on_mujoco(ours_free_run):
     """A trained swimmer_best actor driving Gymnasium's Swimmer-v5 for 1000 steps: each env
@@ -480,6 +481,7 @@ def test_kernel_is_the_same_physics_as_the_straight_line_program():
     assert limited >= 10
 
 
+@pytest.mark.slow
 def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
     """Without a GPU, lower the float32 program for CUDA: the env step, batched and under
     nested vmap, is one Triton kernel and nothing else of consequence (the reshapes and

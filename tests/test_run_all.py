@@ -67,6 +67,7 @@ def test_overrides_reach_new_runs_only(tmp_path, monkeypatch):
     assert spec.seeds == 4 and spec.config.hidden_sizes == (64, 64)
 
 
+@pytest.mark.slow
 def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
     (tmp_path / "tiny.py").write_text(TINY)
     monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), []),
@@ -104,6 +105,7 @@ def test_the_timing_table_counts_every_call_of_a_resumed_run(tmp_path):
     assert "| y | new | - | - | - | - |" in run_all.timing_table(["x", "y"], tmp_path, {"x": 0})
 
 
+@pytest.mark.slow
 def test_a_finished_run_is_handed_on_before_the_next_one_trains(tmp_path, monkeypatch):
     (tmp_path / "tiny.py").write_text(TINY)
     monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), []), "b": (str(tmp_path / "tiny.py"), [])})

@@ -123,6 +123,7 @@ def test_a_garbage_checkpoint_is_named_as_such_not_as_pickled_data(tmp_path, cap
     assert "not an .npz archive" in line and "pickle" not in line
 
 
+@pytest.mark.slow
 def test_a_resume_whose_params_folder_cannot_be_changed_is_refused_before_training(capsys):
     """A read-only params/ (nobody's run, root's params/): refused in one line before any training, not after it."""
     import os

@@ -724,6 +724,7 @@ def test_mjx_import_noise_is_dropped_and_other_output_kept(capsys):
     assert capsys.readouterr().out == "something else a library says\n"
 
 
+@pytest.mark.slow
 def test_a_swimmer_is_made_without_the_warp_lines():
     import subprocess
     import sys

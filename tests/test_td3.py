@@ -122,6 +122,7 @@ def test_the_smoothing_noise_reaches_the_target():
     assert float(_update(_agent(), key=0)[1].critic_loss) == float(_update(_agent(), key=1)[1].critic_loss)
 
 
+@pytest.mark.slow
 def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_population_vmap():
     """With an unbatched ``step`` the vmapped update keeps its ``cond`` (the actor's step runs only on its turn);
     a per-member counter as the phase makes it a select that computes both sides. Both give the same numbers."""
