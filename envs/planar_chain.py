@@ -422,9 +422,9 @@ def smooth_dynamics(chain: PlanarChain, qpos: Sequence, qvel: Sequence, ctrl: Se
         alpha.append(alpha[-1] + qpos[2 + b])
         omega.append(omega[-1] + qvel[2 + b])
     # Nearly everything below reads cos and sin. XLA's CPU fusion copies cheap elementwise
-    # producers into each fusion that reads them, and measured 15 copies of each per
-    # evaluation; a division, which it never copies, by a 1 it cannot fold away makes each
-    # computed once: bit-identical, and the env step 3x faster at a batch of 256.
+    # producers into each fusion that reads them, so each would be computed once per reader;
+    # a division, which it never copies, by a 1 it cannot fold away makes each computed once,
+    # bit-identically (benchmarks/RESULTS.md's optimisation log of the closed form has the effect).
     one = qvel[0] * 0.0 + 1.0  # non-finite only where the state already is
     cos = [jnp.cos(a) / one for a in alpha]
     sin = [jnp.sin(a) / one for a in alpha]

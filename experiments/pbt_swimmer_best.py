@@ -1,7 +1,7 @@
 """PBT from the project's tuned Swimmer recipe: does it raise swimmer_best's final actors?
 
-``swimmer_best.py`` at 16 seeds gives final actors of median 357.1 on Gymnasium Swimmer-v5
-(3 of 16 at or above 360; experiments/README.md). Here the same 16 members, the same 1M
+``swimmer_best.py``'s 16 seeds swim (their final actors on Gymnasium Swimmer-v5 are in
+experiments/README.md). Here the same 16 members, the same 1M
 steps each, start from those settings and PBT explores the Gaussian noise's sigma, both
 learning rates and tau every 100,000 steps (every second evaluation, with the mean of the
 last two as fitness, since one 3-episode evaluation is noisy): the bottom quarter copies
@@ -11,7 +11,7 @@ gamma stays at 0.999: experiments/README.md shows 0.9999 makes the single critic
 overestimate about twentyfold, and PBT's short-horizon fitness would not see that coming.
 
     python -m ddpg_jax.run experiments/pbt_swimmer_best.py
-    python -m ddpg_jax.evaluate runs/pbt_swimmer_best --episodes 10     # against swimmer_best's 357.1
+    python -m ddpg_jax.evaluate runs/pbt_swimmer_best --episodes 10     # against swimmer_best's (experiments/README.md)
 """
 
 import runpy
