@@ -43,6 +43,27 @@ def test_it_explores_by_sampling_itself_and_leaves_the_trainers_noise_alone():
     assert float(draws[0][0][0]) != float(draws[1][0][0])  # a draw per key
 
 
+def test_with_coloured_noise_it_samples_its_gaussian_with_the_processes_unit_noise():
+    """``noise="coloured"``: the action is the squashed ``mean + std * eps`` with ``eps`` the coloured process's next
+    unit-variance sample (``gaussian_sigma`` divided out), the same whatever the key; the process advances."""
+    from ddpg_jax.noise import make_noise
+
+    config = Config(algorithm="sac", hidden_sizes=(8,), noise="coloured", gaussian_sigma=0.3)
+    alg = algorithms.make(config, SPACES)
+    hp = config.hparams()
+    agent = alg.init(jax.random.key(0), hp)
+    noise = make_noise("coloured", 1, episode_length=16)
+    state = noise.init(jax.random.key(3), hp)
+    obs = jnp.ones(3)
+    actions = [alg.explore_action(agent, obs, state, jax.random.key(k), hp, noise, None, None) for k in range(2)]
+    assert float(actions[0][0][0]) == float(actions[1][0][0])
+    assert int(actions[0][1].episode_step) == int(state.episode_step) + 1
+    mean, log_std = sac.GaussianActor((8,), "relu", 1).apply(agent.actor, obs)
+    eps = np.asarray(state.episode_noise[0])
+    want = 2.0 * np.tanh(np.asarray(mean) + np.exp(np.asarray(log_std)) * eps)
+    np.testing.assert_allclose(np.asarray(actions[0][0]), want, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.slow
 def test_sac_learns_pendulum():
     """20k steps, 4 seeds, SB3-like rates (1e-3) on small networks: the mean final evaluation is above -400

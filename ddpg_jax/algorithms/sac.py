@@ -12,8 +12,10 @@ as Stable-Baselines3's SAC (its defaults: one update per step, the temperature l
 towards an entropy of ``-action_dim``, Adam for all three at its own rate) and CleanRL's
 ``sac_continuous_action.py`` (the actor's log-std squashed into [-5, 2]). The actor's sample is
 ``tanh(mean + std * eps)`` scaled to the action bounds, its log-probability the Gaussian's minus
-the squashing's log-Jacobian; it explores by sampling itself (``config.noise`` has no effect) and
-acts with ``tanh(mean)``. The critics are TD3's (:mod:`ddpg_jax.algorithms.td3`): one params tree
+the squashing's log-Jacobian; it acts with ``tanh(mean)`` and explores by sampling itself: ``eps``
+white, or with ``noise="coloured"`` the trainer's coloured process as the unit noise (pink at
+``colour_beta`` 1, ``gaussian_sigma`` divided out), as in Eberhard et al. (2023), "Pink Noise Is
+All You Need", whose SAC explores MountainCar that way; every other ``noise`` has no effect. The critics are TD3's (:mod:`ddpg_jax.algorithms.td3`): one params tree
 with a leading axis of 2. Its learning rates are ``actor_lr``, ``critic_lr`` and ``alpha_lr``;
 Table I's defaults for the first two are DDPG's, so set them for SAC (SB3: 3e-4 each).
 """
@@ -129,6 +131,7 @@ def make(config, spaces: Spaces) -> Algorithm:
     init_critics = init_twin_critics(critic_net)
     low, high = jnp.asarray(spaces.low, jnp.float32), jnp.asarray(spaces.high, jnp.float32)
     target_entropy = -float(spaces.action_dim)
+    coloured = config.noise == "coloured"  # explore with temporally correlated unit noise (Eberhard et al., 2023)
 
     def init(key: jax.Array, hp: Hyperparameters) -> AgentState:
         k_actor, k_critic = jax.random.split(key)
@@ -142,8 +145,14 @@ def make(config, spaces: Spaces) -> Algorithm:
         return low + (jnp.tanh(mean) + 1.0) * (high - low) / 2.0
 
     def explore(agent, obs, noise_state, key, hp, noise, low_, high_):
-        del hp, noise, low_, high_  # the actor's own Gaussian explores; the trainer's noise process is left alone
-        return sample(actor_net, agent.actor, obs, key, low, high)[0], noise_state
+        del low_, high_
+        if not coloured:  # the actor's own Gaussian explores; the trainer's noise process is left alone
+            return sample(actor_net, agent.actor, obs, key, low, high)[0], noise_state
+        # the coloured process's sample (gaussian_sigma times a unit-variance pink sequence), unclipped, as the unit noise
+        drawn, noise_state = noise.sample(noise_state, key, hp, jnp.zeros((spaces.action_dim,), jnp.float32), -jnp.inf, jnp.inf)
+        mean, log_std = actor_net.apply(agent.actor, obs)
+        unit = drawn / jnp.maximum(hp.gaussian_sigma, jnp.finfo(jnp.float32).tiny)
+        return low + (jnp.tanh(mean + jnp.exp(log_std) * unit) + 1.0) * (high - low) / 2.0, noise_state
 
     def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
         del step  # every update is alike
