@@ -78,6 +78,20 @@ def test_sac_learns_pendulum():
     assert not result.divergence["member"].size
 
 
+@pytest.mark.slow
+def test_sac_with_pink_noise_learns_mountain_car():
+    """MountainCarContinuous, 2 seeds, 15k steps: with its Gaussian's unit noise pink (``noise="coloured"``, Eberhard
+    et al., 2023) and SB3's starting temperature 1.0, both seeds end solved (in-JAX evaluation at least 90). White-noise
+    SAC, the default, solves none of 4 seeds in 30k steps (experiments/LOG.md): its exploration does not build momentum."""
+    config = Config(env="MountainCarContinuous-v0", algorithm="sac", noise="coloured", total_steps=15_000, eval_every=5_000,
+                    hidden_sizes=(64, 64), batch_size=128, buffer_size=40_000, eval_episodes=2, learning_starts=1_000,
+                    actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3, tau=0.01, init_alpha=1.0)
+    result = run_population(config, make_population(config, seeds=2))
+    final = result.evaluations["step"] == config.total_steps
+    per_seed = [np.mean(result.evaluations["return"][final & (result.evaluations["member"] == m)]) for m in range(2)]
+    assert min(per_seed) >= 90, per_seed
+
+
 SMALL = Config(env="Pendulum-v1", algorithm="sac", total_steps=600, eval_every=100, hidden_sizes=(16, 16), batch_size=32,
                buffer_size=600, eval_episodes=1, learning_starts=64, max_episode_steps=100)
 
