@@ -77,6 +77,11 @@ class UpdateMetrics(NamedTuple):
     entropy: jax.Array  # -mean log pi(a|s) of the actor's samples: the policy's entropy estimate
 
 
+def to_bounds(y: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """A squashed value in [-1, 1] as an action in ``[low, high]``."""
+    return low + (y + 1.0) * (high - low) / 2.0
+
+
 def sample(actor_net, params, obs: jax.Array, key: jax.Array, low: jax.Array, high: jax.Array):
     """``(action, log pi(action|obs))``: a reparameterised draw of the squashed Gaussian, within ``[low, high]``."""
     mean, log_std = actor_net.apply(params, obs)
@@ -87,7 +92,7 @@ def sample(actor_net, params, obs: jax.Array, key: jax.Array, low: jax.Array, hi
     half = (high - low) / 2.0
     gaussian = -0.5 * eps**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
     log_prob = jnp.sum(gaussian - jnp.log(half * (1.0 - y**2) + 1e-6), axis=-1)
-    return low + (y + 1.0) * half, log_prob
+    return to_bounds(y, low, high), log_prob
 
 
 def update(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, actor_net, critic_net,
@@ -142,7 +147,7 @@ def make(config, spaces: Spaces) -> Algorithm:
 
     def act(actor_params, obs):
         mean, _ = actor_net.apply(actor_params, obs)
-        return low + (jnp.tanh(mean) + 1.0) * (high - low) / 2.0
+        return to_bounds(jnp.tanh(mean), low, high)
 
     def explore(agent, obs, noise_state, key, hp, noise, low_, high_):
         del low_, high_
@@ -152,7 +157,7 @@ def make(config, spaces: Spaces) -> Algorithm:
         drawn, noise_state = noise.sample(noise_state, key, hp, jnp.zeros((spaces.action_dim,), jnp.float32), -jnp.inf, jnp.inf)
         mean, log_std = actor_net.apply(agent.actor, obs)
         unit = drawn / jnp.maximum(hp.gaussian_sigma, jnp.finfo(jnp.float32).tiny)
-        return low + (jnp.tanh(mean + jnp.exp(log_std) * unit) + 1.0) * (high - low) / 2.0, noise_state
+        return to_bounds(jnp.tanh(mean + jnp.exp(log_std) * unit), low, high), noise_state
 
     def update_bound(agent: AgentState, batch: Transition, key: jax.Array, hp: Hyperparameters, step: jax.Array):
         del step  # every update is alike
