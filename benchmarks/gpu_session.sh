@@ -158,13 +158,26 @@ part_warp_part() {  # one piece of warp-lang's wheel (about 150 MB: more than a 
             && python3 -c "import warp; print('warp', warp.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
     fi
 }
-part_warp() {  # MuJoCo Warp beside the XLA closed form, same card, same call: physics alone, then the trainer on each
-    run warp_physics "${WARP_S:-300}" python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll false \
+part_warp() {  # MuJoCo Warp beside the kernel and the XLA closed form, same card, same call: physics alone, then the trainer on each
+    run warp_physics "${WARP_S:-300}" python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,false \
         --mjx-batches= --warp-batches 1,256,4096,16384 --steps 200 --warp-steps 200 --gymnasium-steps 20000
     run closed_form_trainer "${CLOSED_FORM_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar \
         --swimmer-physics closed_form --populations 1,1024 --chunk-steps 500
     run warp_trainer "${WARP_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics mjx_warp \
         --populations 1,1024 --chunk-steps 500
+}
+
+part_kernel_loops() {  # the kernel that loops over steps and stages (one copy of the dynamics): compile, tables, trainer
+    compute_capability
+    python3 -c "import triton; print('triton', triton.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
+    run kernel_compile "${COMPILE_S:-120}" python3 benchmarks/swimmer_kernel.py --parts compile --compile kernel,xla \
+        --json "$out/kernel_compile.json"
+    run kernel_grid "${GRID_S:-150}" python3 benchmarks/swimmer_kernel.py --parts parity,grid --json "$out/swimmer_kernel.json" \
+        --steps 500 --variants 128x4,32x1,64x2 --batches 1,256,4096,16384
+    run trainer "${TRAINER_S:-170}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics kernel \
+        --populations 1,1024,4096 --chunk-steps 500 --json "$out/trainer.json"
+    run kernel_straight_compile "${STRAIGHT_S:-90}" python3 benchmarks/swimmer_kernel.py --parts compile \
+        --compile kernel_straight --json "$out/kernel_straight_compile.json"
 }
 
 part_kernel_short() {  # the one-kernel step's three tables at two batches and two shapes (about a minute and a half)

@@ -12,8 +12,10 @@ Three tables, in this order (the most important first, so a run cut short still 
    jitted ``lax.scan`` at each batch, for each ``--variants`` (envs per program x warps),
    with the XLA closed form beside it (``--xla``). Median of 3 timed scans after a
    compiling warm-up.
-3. **compile**: the seconds ``jit(...).lower(...).compile()`` takes for one env step of the
-   kernel (Triton's compile of the unrolled frame skip included) and of the XLA program.
+3. **compile**: the seconds ``jit(...).lower(...).compile()`` takes for one env step of each
+   ``--compile`` program: the kernel as it runs (loops over the frame skip and RK4 stages),
+   the XLA program, and the kernel as straight-line code (16 copies of the dynamics, which
+   Triton compiled for minutes on an H100: last, so that a timeout cuts only it).
 
     python benchmarks/swimmer_kernel.py                                     # a GPU
     python benchmarks/swimmer_kernel.py --batches 1,64 --variants 32x1 --steps 5 --xla-steps 5   # a CPU (interpreter)
@@ -22,6 +24,7 @@ Three tables, in this order (the most important first, so a run cut short still 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
@@ -39,6 +42,7 @@ from envs import planar_chain  # noqa: E402
 from envs.swimmer import DEFAULT_XML  # noqa: E402
 
 FRAME_SKIP = 4
+INTERPRET = jax.default_backend() != "gpu"  # off a GPU the kernel runs in Pallas' interpreter (slow: a smoke test)
 
 
 def c_mujoco_trajectory(steps: int, action_scale: float, seed: int = 0):
@@ -70,7 +74,7 @@ def parity_rows(chain, steps: int, action_scale: float):
     traj, limited = c_mujoco_trajectory(steps, action_scale)
     inputs = [jnp.asarray(traj[k], jnp.float32) for k in ("qpos", "qvel", "action")]
     programs = {
-        "kernel": jax.jit(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP)),
+        "kernel": jax.jit(lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=INTERPRET)),
         "XLA closed form (loops)": jax.jit(lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=False)),
     }
     reference = np.concatenate([traj["qpos_next"], traj["qvel_next"]], axis=1)
@@ -121,7 +125,7 @@ def grid_rows(chain, batches, variants, steps: int, xla: list[str], xla_steps: i
         qvel = jnp.asarray(rng.uniform(-0.1, 0.1, (batch, 5)), jnp.float32)
         inputs[batch] = (qpos, qvel, jnp.asarray(rng.uniform(-1, 1, (max(steps, xla_steps), batch, 2)), jnp.float32))
     programs = [(f"kernel block {b}, {w} warps", steps, lambda q, v, u, b=b, w=w: planar_chain.step_kernel(
-        chain, q, v, u, FRAME_SKIP, block=b, num_warps=w)) for b, w in variants]
+        chain, q, v, u, FRAME_SKIP, block=b, num_warps=w, interpret=INTERPRET)) for b, w in variants]
     programs += [(f"XLA closed form, unroll={x}", xla_steps, lambda q, v, u, unroll=(x == "true"): planar_chain.step(
         chain, q, v, u, FRAME_SKIP, unroll=unroll)) for x in xla]
     for name, n, fn in programs:
@@ -140,14 +144,21 @@ def grid_rows(chain, batches, variants, steps: int, xla: list[str], xla_steps: i
     return rows
 
 
-def compile_rows(chain, batch: int):
+COMPILED = {  # --compile's names: the programs whose compile is timed, one env step each
+    "kernel": ("kernel (loops)", lambda chain, q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, interpret=INTERPRET)),
+    "kernel_straight": ("kernel (straight line)",
+                        lambda chain, q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, unroll=True,
+                                                                                             interpret=INTERPRET)),
+    "xla": ("XLA closed form (loops)", lambda chain, q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=False)),
+}
+
+
+def compile_rows(chain, batch: int, names):
     args = [jnp.zeros((batch, 5), jnp.float32) + 0.01, jnp.zeros((batch, 5), jnp.float32), jnp.zeros((batch, 2), jnp.float32)]
-    programs = {
-        "kernel, one env step": lambda q, v, u: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP),
-        "XLA closed form (loops), one env step": lambda q, v, u: planar_chain.step(chain, q, v, u, FRAME_SKIP, unroll=False),
-    }
     rows = []
-    for name, fn in programs.items():
+    for name in names:
+        name, program = COMPILED[name]
+        fn = functools.partial(program, chain)
         t = time.perf_counter()
         lowered = jax.jit(fn).lower(*args)
         lower_s = time.perf_counter() - t
@@ -169,6 +180,8 @@ def main(argv=None):
     parser.add_argument("--parity-steps", type=int, default=1000)
     parser.add_argument("--action-scale", type=float, default=1.0)
     parser.add_argument("--parts", default="parity,compile,grid")
+    parser.add_argument("--compile", default="kernel,xla,kernel_straight",
+                        help=f"the compile part's programs, in order: {', '.join(COMPILED)}")
     parser.add_argument("--json", help="also write the tables to this file")
     args = parser.parse_args(argv)
     header("Swimmer one-kernel step")
@@ -185,7 +198,7 @@ def main(argv=None):
         if part == "parity":
             tables[part] = parity_rows(chain, args.parity_steps, args.action_scale)
         elif part == "compile":
-            tables[part] = compile_rows(chain, 4096)
+            tables[part] = compile_rows(chain, 4096, [n for n in args.compile.split(",") if n])
         elif part == "grid":
             tables[part] = []
             variants = [tuple(int(x) for x in v.split("x")) for v in args.variants.split(",") if v]

@@ -602,6 +602,40 @@ def mj_step_scalars(chain: PlanarChain, qpos: Sequence, qvel: Sequence, ctrl: Se
     return [q0 + h * d for q0, d in zip(qpos, dq)], [v0 + d * h for v0, d in zip(qvel, dv)]
 
 
+def mj_step_scalars_rolled(chain: PlanarChain, qpos: Sequence, qvel: Sequence, ctrl: Sequence) -> tuple[list, list]:
+    """:func:`mj_step_scalars` with its four stages as one loop over one copy of the dynamics.
+
+    Stage ``k`` evaluates the acceleration at its state, adds ``B_k`` of it to the sums,
+    then forms stage ``k + 1``'s state from ``A_k``: MuJoCo's arithmetic in MuJoCo's order,
+    with each stage's tableau entries picked by the loop index (a select, no table to index:
+    Pallas' Triton kernels take no constant arrays). The code a compiler sees is a quarter
+    of the straight-line program's, which is what a Triton compile's time follows.
+    """
+    h = chain.timestep
+
+    dtype = jnp.result_type(*qpos, *qvel)
+
+    def pick(k, values):  # values[k] for a traced k, as a chain of selects
+        out = jnp.asarray(values[-1], dtype)
+        for i in range(len(values) - 2, -1, -1):
+            out = jax.lax.select(k == i, jnp.asarray(values[i], dtype), out)
+        return out
+
+    def stage(k, carry):
+        q, v, dq, dv = carry
+        a = acceleration(chain, q, v, ctrl)
+        b, a_k = pick(k, RK4_B), pick(k, (*RK4_A, 0.0))
+        dq = [d + x * b for d, x in zip(dq, v)]
+        dv = [d + x * b for d, x in zip(dv, a)]
+        v_next = [v0 + (x * a_k) * h for v0, x in zip(qvel, a)]
+        q_next = [q0 + h * (x * a_k) for q0, x in zip(qpos, v)]
+        return q_next, v_next, dq, dv
+
+    zeros = [jnp.zeros_like(x) for x in qvel]
+    _, _, dq, dv = jax.lax.fori_loop(0, 4, stage, (list(qpos), list(qvel), zeros, list(zeros)))
+    return [q0 + h * d for q0, d in zip(qpos, dq)], [v0 + d * h for v0, d in zip(qvel, dv)]
+
+
 def mj_step(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, unroll: bool = True):
     """One ``mj_step`` with the RK4 integrator (``mj_forward`` + ``mj_RungeKutta``).
 
@@ -696,8 +730,9 @@ def kernel_unavailable_reason(device=None) -> str | None:
 
 
 def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array, n_steps: int = 1,
-                interpret: bool = False, block: int | None = None, num_warps: int | None = None):
-    """:func:`step` as one Pallas kernel: ``n_steps`` straight-line ``mj_step``s per call.
+                interpret: bool = False, block: int | None = None, num_warps: int | None = None,
+                unroll: bool = False):
+    """:func:`step` as one Pallas kernel: ``n_steps`` ``mj_step``s per call.
 
     On a GPU XLA cuts :func:`step`'s scalar program into well over a thousand small
     kernels; here the whole of it is one kernel (Triton), each program of its grid taking
@@ -712,12 +747,15 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     :class:`KernelUnavailable` at trace time, unless ``interpret=True`` asks for Pallas'
     interpreter (slow: how the tests run it on a CPU). ``block`` (envs per program, a
     power of two; default ``KERNEL_BLOCK``) and ``num_warps`` (default: one warp per 32
-    envs of a block, at most 4) tune the grid.
+    envs of a block, at most 4) tune the grid. ``unroll=True`` makes the kernel the
+    straight-line program (every step and stage traced: 16 copies of the dynamics at a
+    frame skip of 4, which Triton compiled for minutes on an H100); by default it loops over
+    steps and stages (:func:`mj_step_scalars_rolled`), one copy.
     """
 
     @jax.custom_batching.custom_vmap
     def call(qpos, qvel, ctrl):
-        return _pallas_step(chain, qpos, qvel, ctrl, n_steps, interpret, block, num_warps)
+        return _pallas_step(chain, qpos, qvel, ctrl, n_steps, interpret, block, num_warps, unroll)
 
     @call.def_vmap
     def call_batched(axis_size, in_batched, *args):  # a mapped axis is one more batch axis (nested vmaps recurse)
@@ -731,7 +769,7 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
 
 
 def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: bool, max_block: int | None,
-                 num_warps: int | None):
+                 num_warps: int | None, unroll: bool):
     try:
         pl, pl_triton = _import_pallas_triton()
     except ImportError as error:
@@ -757,8 +795,11 @@ def _pallas_step(chain: PlanarChain, qpos, qvel, ctrl, n_steps: int, interpret: 
     def kernel(*refs):
         values = [ref[...] for ref in refs[: sum(sizes)]]
         q, v, c = values[: sizes[0]], values[sizes[0] : sizes[0] + sizes[1]], values[sizes[0] + sizes[1] :]
-        for _ in range(n_steps):
-            q, v = mj_step_scalars(chain, q, v, c)
+        if unroll:
+            for _ in range(n_steps):
+                q, v = mj_step_scalars(chain, q, v, c)
+        else:
+            q, v = jax.lax.fori_loop(0, n_steps, lambda _, s: mj_step_scalars_rolled(chain, *s, c), (q, v))
         for ref, x in zip(refs[sum(sizes) :], q + v):
             ref[...] = x
 
