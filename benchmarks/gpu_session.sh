@@ -158,13 +158,22 @@ part_warp_part() {  # one piece of warp-lang's wheel (about 150 MB: more than a 
             && python3 -c "import warp; print('warp', warp.__version__)" 2>&1 | tail -1 | tee -a "$out/device.txt"
     fi
 }
-part_warp() {  # MuJoCo Warp beside the kernel and the XLA closed form, same card, same call: physics alone, then the trainer on each
+part_warp_physics() {  # MuJoCo Warp beside the kernel and the XLA closed form, physics alone, same card, same call
     run warp_physics "${WARP_S:-300}" python3 benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,false \
         --mjx-batches= --warp-batches 1,256,4096,16384 --steps 200 --warp-steps 200 --gymnasium-steps 20000
-    run closed_form_trainer "${CLOSED_FORM_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar \
-        --swimmer-physics closed_form --populations 1,1024 --chunk-steps 500
+}
+part_warp_trainer() {  # the trainer on MuJoCo Warp beside MountainCar
     run warp_trainer "${WARP_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar --swimmer-physics mjx_warp \
         --populations 1,1024 --chunk-steps 500
+}
+part_closed_form_trainer() {  # the trainer on the XLA closed form beside MountainCar
+    run closed_form_trainer "${CLOSED_FORM_TRAINER_S:-240}" python3 benchmarks/gpu.py --part swimmer_vs_mountaincar \
+        --swimmer-physics closed_form --populations 1,1024 --chunk-steps 500
+}
+part_warp() {  # all three (about 13 minutes: two calls on a warm machine, e.g. warp_physics warp_trainer, then the last)
+    part_warp_physics
+    part_warp_trainer
+    part_closed_form_trainer
 }
 
 part_kernel_loops() {  # the kernel that loops over steps and stages (one copy of the dynamics): compile, tables, trainer
