@@ -214,7 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=_out_dir, metavar="DIR", help="run directory (default: runs/<name>-<timestamp>-<suffix>)")
     parser.add_argument("--force", action="store_true", help="replace an existing run directory (only one of run files, never the current directory or a parent)")
     parser.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
-    parser.add_argument("--checkpoint-every", type=int, default=1, metavar="K", help="checkpoint every K chunks (default 1)")
+    parser.add_argument("--checkpoint-every", type=int, metavar="K",
+                        help="checkpoint every K chunks (default 1, unless --checkpoint-seconds is given)")
+    parser.add_argument("--checkpoint-seconds", type=float, metavar="SECONDS",
+                        help="checkpoint after the first chunk that ends SECONDS after the last checkpoint (with "
+                             "--checkpoint-every K: whichever comes first); always at the end of a slice and on a stop")
     parser.add_argument("--time-limit", type=float, metavar="SECONDS",
                         help="stop at the first chunk boundary after SECONDS, with a checkpoint (exit 130; --resume continues)")
     parser.add_argument("--memory-limit", type=_memory_size, metavar="SIZE",
@@ -252,8 +256,10 @@ class _Plan:
 
 def prepare(args: argparse.Namespace, argv: Sequence[str]) -> _Plan:
     """Validate everything the user gave; raise :class:`UsageError` before any write."""
-    if args.checkpoint_every < 1:
+    if args.checkpoint_every is not None and args.checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every must be >= 1, got {args.checkpoint_every}")
+    if args.checkpoint_seconds is not None and not args.checkpoint_seconds > 0:
+        raise UsageError(f"--checkpoint-seconds must be > 0, got {args.checkpoint_seconds}")
     if args.time_limit is not None and not args.time_limit > 0:
         raise UsageError(f"--time-limit must be > 0 seconds, got {args.time_limit}")
     plan = _prepare_resume(args) if args.resume is not None else _prepare_new(args, argv)
@@ -390,7 +396,8 @@ def execute(plan: _Plan, args: argparse.Namespace, argv: Sequence[str]) -> int:
         with stop:  # a SIGTERM while the results are written lets them finish
             result = driver.run_population(
                 plan.spec.config, plan.population, progress_fn=live or progress, checkpoint_dir=plan.run_dir,
-                checkpoint_every=args.checkpoint_every, trainer=plan.trainer, stop_fn=stop, started_fn=started,
+                checkpoint_every=args.checkpoint_every or (None if args.checkpoint_seconds else 1),
+                checkpoint_seconds=args.checkpoint_seconds, trainer=plan.trainer, stop_fn=stop, started_fn=started,
                 pbt=plan.spec.pbt, schedule=plan.spec.schedule,
             )
             if progress:

@@ -8,7 +8,8 @@ environment steps, and between two calls (never inside one) it
 2. calls each hook (:mod:`ddpg_jax.hooks`), which may change the members' state and
    hyperparameters: a schedule's values, PBT's copies (:mod:`ddpg_jax.hparam_changes`);
 3. calls ``progress_fn(step, metrics)`` (the Brax contract);
-4. every ``checkpoint_every`` chunks, writes the run's position (:mod:`ddpg_jax.resume`)
+4. every ``checkpoint_every`` chunks, or once ``checkpoint_seconds`` have passed since the
+   last one, and at every slice's end, writes the run's position (:mod:`ddpg_jax.resume`)
    atomically, so that an interrupted run resumes exactly.
 
 A population larger than ``config.members_per_slice`` runs in slices of that many members,
@@ -33,7 +34,7 @@ from ddpg_jax.hparam_changes import make_hooks
 from ddpg_jax.pbt import PBT, Schedule
 from ddpg_jax.population import Population
 from ddpg_jax.records import chunk_records, chunk_summary, tables
-from ddpg_jax.resume import (Position, agent_steps_done, concat_params, final_params, restore, run_fingerprint, run_timings,
+from ddpg_jax.resume import (Cadence, Position, agent_steps_done, concat_params, final_params, restore, run_fingerprint, run_timings,
                              save, state_on_host)
 from ddpg_jax.sharding import make_mesh, shard_trainer
 from ddpg_jax.slicing import member_slices, slice_size
@@ -73,7 +74,7 @@ def run_population(
     population: Population,
     progress_fn: ProgressFn | None = None,
     checkpoint_dir: str | Path | None = None,
-    checkpoint_every: int = 1,
+    checkpoint_every: int | None = 1,
     trainer: Trainer | None = None,
     devices=None,
     stop_fn: Callable[[], bool] | None = None,
@@ -81,6 +82,7 @@ def run_population(
     pbt: PBT | None = None,
     schedule: Schedule | None = None,
     hooks: Sequence[Hook] = (),
+    checkpoint_seconds: float | None = None,
 ) -> RunResult:
     """Train every member of ``population`` for ``config.total_steps`` and return the records.
 
@@ -106,8 +108,9 @@ def run_population(
       checkpoint_dir: where ``checkpoint.npz`` lives. If it already holds a checkpoint
         of this same run (config, seeds, hyperparameters), training continues from it;
         one of another run raises :class:`~ddpg_jax.checkpoint.CheckpointError`.
-      checkpoint_every: write a checkpoint every this many chunks (counted over the
-        whole run), and always after a slice's last chunk.
+      checkpoint_every, checkpoint_seconds: write a checkpoint every this many chunks of the
+        whole run, and after the first chunk that ends this many seconds after the last
+        checkpoint (:class:`~ddpg_jax.resume.Cadence`; None: not that rule); always after a slice's last chunk.
       trainer: a prebuilt ``make_train(config)``, to share its compile between calls.
       devices: the devices to shard each slice's members over (default: all of
         ``jax.devices()``, every host's in a multi-host run). A slice is padded to a
@@ -130,8 +133,7 @@ def run_population(
     On ``KeyboardInterrupt`` nothing more is written: the last checkpoint is the
     resume point, and the exception propagates.
     """
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    cadence = Cadence(checkpoint_every, checkpoint_seconds)
     hooks = [*make_hooks(config, population, pbt, schedule), *hooks]  # validated before anything is built
     trainer = trainer if trainer is not None else make_train(config)
     devices = jax.devices() if devices is None else list(devices)
@@ -143,7 +145,7 @@ def run_population(
     position = restore(checkpoint_dir, fingerprint, trainer, population, slices, schema)
     if started_fn is not None:
         started_fn()
-    loop = _ChunkLoop(config, population, trainer, slices, position, checkpoint_dir, checkpoint_every, fingerprint, hooks)
+    loop = _ChunkLoop(config, population, trainer, slices, position, checkpoint_dir, cadence, fingerprint, hooks)
     while not loop.finished:
         loop.train_slice(progress_fn, stop_fn)
     return loop.result()
@@ -173,11 +175,14 @@ class _CallTimings:
 class _ChunkLoop:
     """The chunks of one call of :func:`run_population`, from ``position`` on: train, keep the rows, hooks, report, checkpoint."""
 
+    clock = staticmethod(time.monotonic)  # what checkpoint_seconds is measured on
+
     def __init__(self, config: Config, population: Population, trainer: Trainer, slices, position: Position,
-                 checkpoint_dir, checkpoint_every: int, fingerprint: dict, hooks: Sequence[Hook]):
+                 checkpoint_dir, cadence: Cadence, fingerprint: dict, hooks: Sequence[Hook]):
         self.config, self.population, self.trainer, self.slices, self.position = config, population, trainer, slices, position
         self.checkpoint_dir = checkpoint_dir if is_writer() else None  # in a multi-host run, process 0 writes; the others only compute
-        self.checkpoint_every, self.fingerprint, self.hooks = checkpoint_every, fingerprint, hooks
+        self.cadence, self.fingerprint, self.hooks = cadence, fingerprint, hooks
+        self.last_checkpoint = self.clock()
         self.diverged = set(position.records.table("divergence")["member"].tolist())  # members reported so far, before a resume too
         self.timings = _CallTimings(agent_steps_done(slices, position, config))
 
@@ -245,8 +250,8 @@ class _ChunkLoop:
             self.position.chunks_done, self.position.state = chunks_done, state
 
     def _checkpoint_due(self, chunks_done_in_run: int) -> bool:
-        """After a slice's last chunk (it has just closed), and every ``checkpoint_every`` chunks of the whole run."""
-        return self.position.chunks_done == 0 or chunks_done_in_run % self.checkpoint_every == 0
+        """After a slice's last chunk (it has just closed), and when the cadence says."""
+        return self.position.chunks_done == 0 or self.cadence.due(chunks_done_in_run, self.clock() - self.last_checkpoint)
 
     def _checkpoint(self, n_real: int) -> None:
         if self.checkpoint_dir is None and jax.process_count() == 1:
@@ -258,6 +263,7 @@ class _ChunkLoop:
             save(self.checkpoint_dir, self.position, state, hook_arrays, self.fingerprint, len(self.slices),
                  self.config.num_chunks, self.timings.so_far())
         self.timings.add("checkpoint", started)
+        self.last_checkpoint = self.clock()
 
     def _report(self, progress_fn: ProgressFn, rows: dict, view: SliceView, chunks_done: int, seconds: float) -> None:
         started = time.perf_counter()

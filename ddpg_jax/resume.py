@@ -60,6 +60,25 @@ class Position:
     saved: dict | None = None  # the checkpoint's arrays, for the hooks of the slice it resumes (None: a fresh slice)
 
 
+@dataclasses.dataclass(frozen=True)
+class Cadence:
+    """When a run checkpoints besides each slice's end: every ``chunks`` chunks of the whole run, and once ``seconds``
+    of wall time have passed since the last checkpoint; either may be None (not that rule)."""
+
+    chunks: int | None = 1
+    seconds: float | None = None
+
+    def __post_init__(self):
+        if self.chunks is not None and self.chunks < 1:
+            raise ValueError(f"checkpoint_every must be >= 1 or None, got {self.chunks}")
+        if self.seconds is not None and not self.seconds > 0:
+            raise ValueError(f"checkpoint_seconds must be > 0 or None, got {self.seconds}")
+
+    def due(self, chunks_done_in_run: int, seconds_since_last: float) -> bool:
+        return ((self.chunks is not None and chunks_done_in_run % self.chunks == 0)
+                or (self.seconds is not None and seconds_since_last >= self.seconds))
+
+
 def run_fingerprint(config: Config, population: Population, members_per_slice: int, hooks: Sequence = ()) -> dict:
     """What a checkpoint must share with the run that resumes it (JSON-able, exact).
 

@@ -219,6 +219,31 @@ def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, population, trai
 
 
 @pytest.mark.slow
+def test_checkpoint_seconds_checkpoints_by_wall_time_and_at_every_slice_end(tmp_path, population, trainer, uninterrupted,
+                                                                         monkeypatch):
+    """With ``checkpoint_seconds`` alone, a checkpoint follows the first chunk that ends that long after the last one
+    (here a clock that moves 3 s a chunk, checkpoints every 5 s: after the 2nd chunk of a slice), and every slice's
+    last chunk; the run's results are those of an uninterrupted run."""
+    now, saved = [0.0], []
+    monkeypatch.setattr(driver._ChunkLoop, "clock", staticmethod(lambda: now[0]))
+    real_save = driver.save
+    monkeypatch.setattr(driver, "save", lambda _dir, position, *a: (saved.append((position.slice, position.chunks_done)),
+                                                                    real_save(_dir, position, *a)))
+
+    def progress(step, metrics):
+        now[0] += 3.0
+
+    result = driver.run_population(CONFIG, population, progress_fn=progress, checkpoint_dir=tmp_path, checkpoint_every=None,
+                                   checkpoint_seconds=5.0, trainer=trainer)
+    assert CONFIG.num_chunks == 3
+    slices = len(saved) // 2
+    assert slices > 1 and saved == [p for s in range(slices) for p in ((s, 2), (s + 1, 0))]  # 6 s on, then the slice's end
+    assert_same_results(result, uninterrupted)
+    with pytest.raises(ValueError, match="checkpoint_seconds must be > 0 or None"):
+        driver.run_population(CONFIG, population, checkpoint_seconds=0.0, trainer=trainer)
+
+
+@pytest.mark.slow
 def test_stop_fn_checkpoints_the_chunk_it_stops_after(tmp_path, population, trainer, uninterrupted):
     asked = []
 

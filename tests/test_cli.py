@@ -80,6 +80,8 @@ BAD_SETS = [
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--time-limit", "0"], "--time-limit must be > 0 seconds"),
     (["--checkpoint-every", "0"], "--checkpoint-every must be >= 1, got 0"),
+    (["--checkpoint-seconds", "0"], "--checkpoint-seconds must be > 0, got 0.0"),
+    (["--checkpoint-seconds", "-5"], "--checkpoint-seconds must be > 0, got -5.0"),
     (["--distributed"], "--distributed joins the cluster in `python -m ddpg_jax.run`"),  # cli.main is called after the join
     # Every float field must be a finite float32, in range once rounded to float32.
     (["--set", "ou_mu=nan"], "ou_mu=nan: must be a finite number"),
