@@ -63,7 +63,7 @@ def initialize_distributed(coordinator_address: str | None = None, num_processes
 
 def _give_up(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
-    os._exit(EXIT_CANNOT_JOIN)
+    getattr(os._exit, "real", os._exit)(EXIT_CANNOT_JOIN)  # from the watchdog's thread: the real one (ddpg_jax.run guards it)
 
 
 def joined() -> bool:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Sequence
+import threading
+from typing import NoReturn, Sequence
 
 
 def _cluster_arguments(argv: Sequence[str]) -> argparse.Namespace:
@@ -52,8 +53,45 @@ def main(argv: Sequence[str] | None = None) -> int:
               "stands: continue with --resume RUN_DIR --distributed in every process", file=sys.stderr)
         sys.stderr.flush()
         sys.stdout.flush()
-        os._exit(cli.EXIT_FAILED)  # not sys.exit: jax.distributed's shutdown would wait for the lost processes, then abort
+        # not sys.exit: jax.distributed's shutdown would wait for the lost processes, then abort
+        getattr(os._exit, "real", os._exit)(cli.EXIT_FAILED)
+
+
+class _ExitStatus:
+    """The process's exit status is the run's: ``os._exit`` from other code (a config file's thread or ``atexit``
+    handler) cannot end the run early or replace its status.
+
+    A config file runs in the training process (it may register environments there), so its
+    threads and exit handlers live on after it is read. From here on ``os._exit`` called
+    during the run from a thread other than the main one ends only that thread, with one
+    warning line; called from the main thread, it stops the run as an error would; called
+    once the run has its status (at interpreter shutdown), it exits with that status. A forked
+    child's own ``os._exit`` is untouched.
+    """
+
+    def __init__(self):
+        self.pid, self.status, self.real = os.getpid(), None, os._exit
+        guarded = lambda code=0: self._exit(code)  # noqa: E731
+        guarded.real = self.real
+        os._exit = guarded
+
+    def _exit(self, code) -> NoReturn:
+        if os.getpid() != self.pid or self.status is not None:
+            self.real(code if os.getpid() != self.pid else self.status)
+        if threading.current_thread() is not threading.main_thread():
+            print(f"warning: a thread called os._exit({code}) during the run; ignored (the run's exit status is its own)",
+                  file=sys.stderr, flush=True)
+            raise SystemExit  # ends that thread alone, quietly
+        raise RuntimeError(f"os._exit({code}) was called during the run")
+
+
+def entry() -> NoReturn:
+    """``python -m ddpg_jax.run`` and the ``ddpg-jax`` script: :func:`main` in a process whose exit status it keeps."""
+    guard = _ExitStatus()
+    guard.status = main()
+    sys.stdout.flush()
+    sys.exit(guard.status)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

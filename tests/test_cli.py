@@ -159,6 +159,32 @@ def test_a_config_file_that_hard_exits_is_one_line_and_exit_2_in_a_real_process(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
+def test_a_config_files_deferred_os_exit_cannot_change_the_runs_exit_status(tmp_path):
+    """A config file that registers ``atexit(os._exit(0))`` cannot turn a stopped run (exit 130) into a success, and
+    one whose thread calls ``os._exit(0)`` mid-run cannot end it early with 0: the run goes on and its own status
+    stands, with one warning line; ``python -m ddpg_jax`` and the ``ddpg-jax`` script alike."""
+    deferred = write_config(tmp_path, TINY + "import atexit, os\natexit.register(lambda: os._exit(0))\n", "deferred.py")
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", str(deferred), "--out", str(tmp_path / "a"), "--quiet",
+                           "--time-limit", "1e-6"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 130, done.stderr
+    assert (tmp_path / "a" / "checkpoint.npz").exists() and not (tmp_path / "a" / "summary.csv").exists()
+
+    mid_run = write_config(tmp_path, TINY + textwrap.dedent("""\
+        import os, threading, time
+        from ddpg_jax import driver
+        real = driver.run_population
+        def run_population(*args, **kwargs):  # once training has begun, a thread ends the process with 0
+            threading.Thread(target=lambda: (time.sleep(0.2), os._exit(0))).start()
+            return real(*args, **kwargs)
+        driver.run_population = run_population
+        """), "mid_run.py")
+    done = subprocess.run([sys.executable, "-m", "ddpg_jax", str(mid_run), "--out", str(tmp_path / "b"), "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0 and (tmp_path / "b" / "summary.csv").exists(), done.stderr  # finished, not cut short
+    assert "warning: a thread called os._exit(0) during the run; ignored" in done.stderr, done.stderr
+
+
 def test_bad_input_without_out_creates_no_default_directory(tmp_path, capsys, monkeypatch):
     config = write_config(tmp_path)
     monkeypatch.chdir(tmp_path)
