@@ -55,6 +55,7 @@ interpreter when asked (``interpret=True``, for tests).
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 from typing import NamedTuple, Sequence
@@ -726,6 +727,31 @@ def kernel_unavailable_reason(device=None) -> str | None:
         _import_pallas_triton()
     except ImportError as error:
         return f"this jax ({jax.__version__}) has no Pallas Triton backend ({error})"
+    return None
+
+
+def kernel_probe_failure(chain: PlanarChain, n_steps: int, device=None) -> str | None:
+    """Compile and run :func:`step_kernel` once on ``device`` (JAX's default) on a few random float32 states: None if
+    it gives :func:`step`'s result on the CPU backend (float32 round-off), else why not, in one line.
+
+    The reference runs on the CPU so that the probe costs the kernel's compile alone (about a
+    second), not the XLA program's GPU compile (tens of seconds).
+    """
+    rng = np.random.default_rng(0)
+    q, v = (rng.uniform(-0.5, 0.5, (3, chain.nq)).astype(np.float32) for _ in range(2))
+    u = rng.uniform(-1, 1, (3, len(chain.actuator_dof))).astype(np.float32)
+    try:
+        with jax.default_device(device) if device is not None else contextlib.nullcontext():
+            got = jax.block_until_ready(jax.jit(lambda q, v, u: step_kernel(chain, q, v, u, n_steps))(q, v, u))
+    except Exception as error:  # whatever Triton or the lowering raises: another program still works
+        first_line = (str(error).strip().splitlines() or [""])[0][:200]
+        return f"the kernel failed to compile ({type(error).__name__}: {first_line})"
+    with jax.default_device(jax.devices("cpu")[0]):
+        want = jax.jit(lambda q, v, u: step(chain, q, v, u, n_steps, unroll=False))(q, v, u)
+    for name, a, b in zip(("qpos", "qvel"), got, want):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        if not np.all(np.isfinite(a)) or np.max(np.abs(a - b)) > 1e-3 * (1.0 + np.max(np.abs(b))):
+            return f"the kernel compiled but its {name} differs from the XLA program's (max {np.max(np.abs(a - b)):.3g})"
     return None
 
 

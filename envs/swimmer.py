@@ -29,10 +29,11 @@ everything else (reset, reward, observation, info, the gymnax and Brax faces) is
   models are the planar chains that :func:`envs.planar_chain.validate_chain_model` accepts.
 * ``"kernel"``: the same closed form, the same state, as one Pallas (Triton) kernel per
   env step (:func:`envs.planar_chain.step_kernel`): for NVIDIA GPUs of compute capability
-  8.0 or newer, by name only (its Triton compile is slow: benchmarks/RESULTS.md).
-* ``"auto"`` (the default): on a GPU MuJoCo Warp if ``warp-lang`` is installed, else the
-  XLA closed form, with one warning line (:func:`auto_choice`). Anywhere else the XLA
-  closed form.
+  8.0 or newer.
+* ``"auto"`` (the default): on a GPU the kernel where it compiles and matches the XLA
+  program on a few states, else MuJoCo Warp if ``warp-lang`` is installed (Colab's T4),
+  else the XLA closed form, with one warning line (:func:`auto_choice`). Anywhere else the
+  XLA closed form.
 * ``"mjx"``: MuJoCo MJX's JAX backend, the general path for any MuJoCo model. The state
   is an ``mjx.Data``. ``mjx.step`` dispatches ``integrator="RK4"`` to
   ``forward.rungekutta4`` (C's tableau and ``mj_advance``), ``passive.passive`` adds the
@@ -106,7 +107,8 @@ MJX_IMPL = {"mjx": "jax", "mjx_warp": "warp"}
 
 
 class PhysicsFallbackWarning(EnvWarning):
-    """``physics="auto"`` on a GPU without MuJoCo Warp: the XLA closed form steps the Swimmer instead."""
+    """``physics="auto"`` on a GPU could not run its first choice, the one-kernel closed form (its probe failed), or
+    runs the launch-bound XLA closed form (neither the kernel nor MuJoCo Warp can run)."""
 
 
 _AUTO_CHOICES: dict = {}  # str(device) -> (physics, reason): decided (and warned) once per process
@@ -126,30 +128,42 @@ def warp_unavailable_reason() -> str | None:
 def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]:
     """What ``physics="auto"`` picks on ``device`` and why, in one phrase (``config.json`` keeps both).
 
-    On a GPU: MuJoCo Warp where it is installed, else the XLA closed form with one
-    :class:`PhysicsFallbackWarning` per process (launch-bound there: benchmarks/RESULTS.md
-    compares them). Never the one-kernel program, whose Triton compile did not finish in
-    minutes on the GPU it was tried on (benchmarks/RESULTS.md): it is ``physics="kernel"``,
-    by name. Anywhere else the XLA closed form. ``chain`` and ``frame_skip`` are unused (the
-    choice is the device's)."""
-    del chain, frame_skip
+    On a GPU, in this order: the one-kernel closed form wherever it can run (compute
+    capability 8.0+, Pallas' Triton backend) and :func:`~envs.planar_chain.kernel_probe_failure`
+    finds it compiling and matching the XLA program; else MuJoCo Warp where it is installed;
+    else the XLA closed form. The kernel is the fastest program measured on a GPU at every
+    batch (``benchmarks/RESULTS.md``), so no timing is needed to prefer it. A kernel that
+    should have run but failed its probe, and the XLA closed form (launch-bound on a GPU),
+    each say so in one :class:`PhysicsFallbackWarning` per process. Anywhere else: the XLA
+    closed form. The probe needs ``chain`` (without it the kernel is taken on capability alone).
+    """
     device = jax.devices()[0] if device is None else device
     if device.platform != "gpu":
         return "closed_form", f"the closed form compiled by XLA is the fastest program on a {device.platform}"
     key = str(device)
     if key in _AUTO_CHOICES:
         return _AUTO_CHOICES[key]
-    reason = warp_unavailable_reason()
-    if reason is None:
-        choice = ("mjx_warp", "MuJoCo Warp is the fastest program measured on a GPU")
+    kind = getattr(device, "device_kind", device)
+    why_not_kernel = planar_chain.kernel_unavailable_reason(device)
+    probed = why_not_kernel is None and chain is not None
+    if probed:
+        why_not_kernel = planar_chain.kernel_probe_failure(chain, frame_skip)
+    why_not_warp = warp_unavailable_reason()
+    if why_not_kernel is None:
+        choice = ("kernel", "the one-kernel closed form " + ("compiled and matched the XLA program" if probed else "can run here"))
+    elif why_not_warp is None:
+        choice = ("mjx_warp", f"the one-kernel closed form cannot run ({why_not_kernel}); MuJoCo Warp runs instead")
     else:
-        choice = ("closed_form", f"MuJoCo Warp cannot run ({reason}); the XLA closed form runs instead")
-        import warnings
+        choice = ("closed_form", f"neither the one-kernel closed form ({why_not_kernel}) nor MuJoCo Warp ({why_not_warp}) "
+                                 "can run; the XLA closed form runs instead")
+    import warnings
 
-        kind = getattr(device, "device_kind", device)
-        warnings.warn(f"Swimmer physics='auto' on {kind}: MuJoCo Warp is not installed, so the XLA closed form steps it, which is "
-                      "launch-bound on a GPU (see benchmarks/RESULTS.md): install ddpg-jax[warp] for MuJoCo Warp, or train on the "
-                      "CPU with JAX_PLATFORMS=cpu", PhysicsFallbackWarning, stacklevel=4)
+    if choice[0] == "closed_form":
+        warnings.warn(f"Swimmer physics='auto' on {kind}: {choice[1]}, which is launch-bound on a GPU (about 18 ms per env "
+                      "step, benchmarks/RESULTS.md): install ddpg-jax[warp] for MuJoCo Warp, or train on the CPU with "
+                      "JAX_PLATFORMS=cpu", PhysicsFallbackWarning, stacklevel=4)
+    elif choice[0] == "mjx_warp" and probed:  # the kernel should have run here: say why it did not
+        warnings.warn(f"Swimmer physics='auto' on {kind}: {choice[1]}", PhysicsFallbackWarning, stacklevel=4)
     _AUTO_CHOICES[key] = choice
     return choice
 
@@ -157,9 +171,9 @@ def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]
 def resolve_physics(physics: str, chain, frame_skip: int, device=None) -> str:
     """The program ``physics`` names on ``device`` (JAX's first by default): ``closed_form``, ``kernel``, ``mjx`` or ``mjx_warp``.
 
-    ``auto`` is :func:`auto_choice`'s: MuJoCo Warp on a GPU where it is installed, else the
-    XLA closed form (with one warning on a GPU). ``kernel`` or ``mjx_warp`` asked for by
-    name where it cannot run is an error.
+    ``auto`` is :func:`auto_choice`'s: on a GPU the one-kernel closed form where it compiles
+    and matches, else MuJoCo Warp where it is installed, else the XLA closed form (with one
+    warning). ``kernel`` or ``mjx_warp`` asked for by name where it cannot run is an error.
     """
     if physics not in PHYSICS_CHOICES:
         raise ValueError(f"physics must be one of {PHYSICS_CHOICES}, got {physics!r}")

@@ -585,26 +585,53 @@ def _auto_on(device, swimmer) -> tuple[str, list]:
 
 
 @pytest.mark.parametrize("warp", [False, True], ids=["without warp", "with warp"])
-@pytest.mark.parametrize("capability", ["7.5", "9.0"])
-def test_auto_on_a_gpu_is_mujoco_warp_where_installed_else_the_xla_closed_form_with_one_warning(capability, warp,
-                                                                                                   fresh_choices, monkeypatch):
-    """``physics="auto"`` on a GPU (Colab's T4 or a Hopper) steps MuJoCo Warp where it is
-    installed, silently; without it the XLA closed form, and says so in exactly one warning
-    line with what to do instead. It never compiles the one-kernel program."""
+@pytest.mark.parametrize("gpu", ["9.0, kernel matches", "9.0, probe fails", "9.0, no Triton", "7.5"])
+def test_auto_on_a_gpu_is_the_kernel_where_it_runs_else_mujoco_warp_else_the_xla_closed_form(gpu, warp, fresh_choices,
+                                                                                             monkeypatch):
+    """``physics="auto"`` on a GPU steps the one-kernel closed form wherever it can run and its
+    probe finds it compiling and matching, silently; else MuJoCo Warp where it is installed
+    (Colab's T4: silently; a Hopper whose kernel failed its probe: one warning line with why);
+    else the XLA closed form, with one warning line saying what it costs and what to do."""
     swimmer = fresh_choices
     if warp:
         monkeypatch.setattr(swimmer, "warp_unavailable_reason", lambda: None)
-    monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: pytest.fail("auto compiled the kernel"))
-    device = FakeGPU(capability)
+    probes = []
+    probe = {"9.0, probe fails": "the kernel failed to compile (CompilationError: ptxas)"}.get(gpu)
+    monkeypatch.setattr(planar_chain, "kernel_probe_failure", lambda *a, **k: probes.append(1) or probe)
+    if gpu == "9.0, no Triton":
+        monkeypatch.setattr(planar_chain, "_import_pallas_triton", lambda: (_ for _ in ()).throw(ImportError("no triton")))
+    device = FakeGPU(gpu.split(",")[0])
     physics, warned = _auto_on(device, swimmer)
     reason = swimmer.auto_choice(device, planar_chain.chain_from_model(MODEL), FRAME_SKIP)[1]  # what config.json keeps
-    if warp:
-        assert physics == "mjx_warp" and not warned and "MuJoCo Warp" in reason
+    messages = [str(w.message) for w in warned]
+    assert all("\n" not in m for m in messages) and len(probes) == (1 if gpu.startswith("9.0,") and "Triton" not in gpu else 0)
+    if gpu == "9.0, kernel matches":
+        assert (physics, messages) == ("kernel", []) and "compiled and matched" in reason
+    elif warp:
+        assert physics == "mjx_warp" and "MuJoCo Warp runs instead" in reason
+        assert len(messages) == (1 if gpu == "9.0, probe fails" else 0)
+        assert all("CompilationError: ptxas" in m for m in messages)
     else:
-        assert physics == "closed_form" and len(warned) == 1 and "\n" not in str(warned[0].message)
-        message = str(warned[0].message)
-        assert "XLA closed form" in message and "ddpg-jax[warp]" in message and "JAX_PLATFORMS=cpu" in message
-        assert "XLA closed form" in reason
+        assert physics == "closed_form" and len(messages) == 1 and "XLA closed form runs instead" in reason
+        assert "ddpg-jax[warp]" in messages[0] and "JAX_PLATFORMS=cpu" in messages[0] and "18 ms" in messages[0]
+        assert ("capability 7.5" in messages[0]) == (gpu == "7.5")
+
+
+def test_the_kernels_probe_says_whether_it_compiles_and_matches_the_xla_program(monkeypatch):
+    """The probe compares the kernel on the default device with the XLA program on the CPU: the kernel's own arithmetic
+    (here in Pallas' interpreter) passes; a wrong result or a failed compile is one line saying which."""
+    chain, real = planar_chain.chain_from_model(MODEL), planar_chain.step_kernel
+    with jax.enable_x64(False):
+        monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: real(*a, **k, interpret=True))
+        assert planar_chain.kernel_probe_failure(chain, FRAME_SKIP) is None
+        monkeypatch.setattr(planar_chain, "step_kernel", lambda *a, **k: tuple(x + 0.01 for x in real(*a, **k, interpret=True)))
+        assert "its qpos differs from the XLA program's" in planar_chain.kernel_probe_failure(chain, FRAME_SKIP)
+
+        def fails(*a, **k):
+            raise RuntimeError("Triton: out of resources\nmore lines")
+
+        monkeypatch.setattr(planar_chain, "step_kernel", fails)
+        assert planar_chain.kernel_probe_failure(chain, FRAME_SKIP) == "the kernel failed to compile (RuntimeError: Triton: out of resources)"
 
 
 def test_the_registry_offers_every_physics_the_swimmer_takes():
