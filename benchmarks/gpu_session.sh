@@ -202,6 +202,24 @@ part_kernel_quick() {  # the kernel in about 4 minutes, for a call with little d
         --populations 1,1024 --chunk-steps 500 --json "$out/trainer.json"
 }
 
+part_pbt_pairs() {  # #39: PBT from swimmer_best's recipe against its no-PBT twin, at two base seeds, side by side
+    # Four 16-member runs share the card (the kernel physics, what auto picks there); each trains until --time-limit and
+    # comes back evaluated on Gymnasium (final and best actors) in $OUT/pair_ARM-BASE.tar.gz; the next command resumes.
+    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
+    local CHAIN_S="${CHAIN_S:-540}" RUN_LIMIT_S="${RUN_LIMIT_S:-440}"
+    mkdir -p /tmp/pairs
+    for base in 0 1000; do
+        for arm in "pbt pbt_swimmer_best.py" "fixed swimmer_best.py --seeds 16"; do
+            set -- $arm
+            local name=$1 file=$2 run_dir="/tmp/pairs/$1-$base"; shift 2
+            train_and_bring_back "pair_$name-$base" "$run_dir" gymnasium_eval_best.csv \
+                "python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best" \
+                python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$base" --set "physics=${PHYSICS:-auto}" --out "$run_dir" &
+        done
+    done
+    wait
+}
+
 part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs and pbt_swimmer_best, each resumable
     # Seven trainers side by side on one card, each with 11-12% of its memory; repeat the call on the warm machine
     # until every tar is back (each command resumes what the last one stopped).
