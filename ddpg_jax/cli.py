@@ -455,7 +455,7 @@ def _report(plan: _Plan, result: driver.RunResult, markdown: str, quiet: bool) -
         for line in timing_lines(result.timings):
             print(line)
     print(f"results in {plan.run_dir}")
-    warning = outputs.divergence_warning(result.divergence, plan.population)
+    warning = outputs.divergence_warning(outputs.divergence_table(result.divergence, plan.population, result.pbt), plan.population)
     if warning is None:
         return 0
     sys.stdout.flush()  # the warning is the last line, after the summary

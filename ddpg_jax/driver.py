@@ -47,17 +47,13 @@ ProgressFn = Callable[[int, Mapping[str, Any]], None]
 class RunResult:
     """What a finished run hands to :mod:`ddpg_jax.outputs`: records and final networks.
 
-    ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy
-    columns (see :func:`ddpg_jax.records.tables`); ``params`` maps the algorithm's ``networks`` to param
-    trees with a leading member axis, in population order, plus ``best_actor`` (each
-    member's actor at its best in-JAX evaluation). ``divergence`` has one row per member
-    whose losses or parameters became non-finite, with the step it happened at. ``timings`` are wall-clock seconds of
-    this call: ``chunks`` (device work, the first chunk's compile included),
-    ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads) and ``total``;
-    and ``agent_steps_trained`` by this call (less than the run's after a resume); and
-    ``run``, the same summed over every call of the run (:func:`ddpg_jax.resume.run_timings`: a resumed
-    run's training time is ``timings["run"]["chunks"]``).
-    """
+    ``episodes``, ``evaluations`` and ``losses`` are dicts of equal-length numpy columns (see
+    :func:`ddpg_jax.records.tables`); ``params`` maps the algorithm's ``networks`` to param trees with a leading member
+    axis, in population order, plus ``best_actor`` (each member's actor at its best in-JAX evaluation). ``divergence``
+    has one row per divergence (a member's first non-finite step; PBT's copy may revive it, and it may diverge again).
+    ``timings`` are wall-clock seconds of this call: ``chunks`` (device work, the first chunk's compile included),
+    ``first_chunk``, ``checkpoint`` and ``progress`` (host overheads), ``total``, ``agent_steps_trained`` by this call,
+    and ``run``, the same summed over every call of the run (:func:`ddpg_jax.resume.run_timings`)."""
 
     episodes: dict
     evaluations: dict
@@ -94,7 +90,7 @@ def run_population(
         ``agent_steps_total``, ``agent_steps_start`` (done before this call: a resume),
         ``slice``, ``num_slices``, ``members``, ``chunks_done`` (of the whole run, this one
         included: 1, 2, ... across slices), ``diverged`` (how many members of the whole
-        run had losses or parameters become non-finite so far; ``diverged_members``, which)
+        run have non-finite losses or parameters now, PBT's revived copies not counted; ``diverged_members``, which)
         and ``members_total``, the
         slice's ``eval/episode_return``, ``train/episode_return`` (both without diverged
         members), ``train/episodes``,
@@ -183,7 +179,7 @@ class _ChunkLoop:
         self.checkpoint_dir = checkpoint_dir if is_writer() else None  # in a multi-host run, process 0 writes; the others only compute
         self.cadence, self.fingerprint, self.hooks = cadence, fingerprint, hooks
         self.last_checkpoint = self.clock()
-        self.diverged = set(position.records.table("divergence")["member"].tolist())  # members reported so far, before a resume too
+        self.diverged = self._diverged_now()  # before a resume too
         self.timings = _CallTimings(agent_steps_done(slices, position, config))
 
     @property
@@ -203,7 +199,7 @@ class _ChunkLoop:
         for chunk_index in range(position.chunks_done, self.config.num_chunks):
             started = time.perf_counter()
             state, metrics = self.trainer.chunk(state, hparams)  # donates the previous state
-            rows = self._only_first_divergence(chunk_records(metrics, members, n_real, chunk_index, self.config))  # waits for the device
+            rows = self._new_divergences(chunk_records(metrics, members, n_real, chunk_index, self.config))  # waits for the device
             seconds = time.perf_counter() - started
             self.timings.chunk(seconds, n_real * self.config.eval_every)
             records.add_rows(rows)
@@ -212,6 +208,7 @@ class _ChunkLoop:
                 for hook in self.hooks:
                     state, hparams = hook.between_chunks(view, position.chunks_done * self.config.eval_every, state, hparams,
                                                          records, self.diverged)
+                self.diverged = self._diverged_now()
                 position.state = state  # what the checkpoint keeps: after the hooks' changes
             self._after_chunk(progress_fn, stop_fn, rows, view, chunk_index + 1, seconds)
 
@@ -231,8 +228,13 @@ class _ChunkLoop:
         if stop:
             raise KeyboardInterrupt("stop_fn asked to stop")
 
-    def _only_first_divergence(self, rows: dict) -> dict:
-        """``rows`` with divergence rows only for members not reported before: a diverged member stays so, its first step is kept."""
+    def _diverged_now(self) -> set:
+        """The members whose last recorded divergence no hook has answered with a finite state (``Hook.revived``)."""
+        records = self.position.records
+        return set(records.table("divergence")["member"].tolist()) - set().union(*(h.revived(records) for h in self.hooks))
+
+    def _new_divergences(self, rows: dict) -> dict:
+        """``rows`` with divergence rows only for members not diverged now: a diverged member stays so until revived."""
         divergence = rows["divergence"]
         new = ~np.isin(divergence["member"], list(self.diverged))
         rows["divergence"] = {c: v[new] for c, v in divergence.items()}

@@ -108,14 +108,14 @@ def load_actor(run_dir: str | Path, actor: str, algorithm):
 
 
 def diverged_members(run_dir: str | Path) -> dict[int, int]:
-    """Member -> the step it diverged at in training, from the run's ``divergence.csv`` (none, or no such file: empty)."""
+    """Member -> the step of the divergence it ended training in, from the run's ``divergence.csv`` (none, or no such
+    file: empty). A member that PBT replaced with a finite copy afterwards is not among them."""
     from ddpg_jax import outputs
 
     path = outputs.table_csv(run_dir, "divergence")
     if not path.is_file():
         return {}
-    table = pd.read_csv(path)
-    return dict(zip(table["member"].astype(int).tolist(), table["step"].astype(int).tolist()))
+    return {int(m): int(s) for m, s in outputs.diverged_at_end(pd.read_csv(path)).items()}
 
 
 def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int] | None = None, seed: int = 0,

@@ -10,7 +10,11 @@ sees the run only there, between two chunks, never inside the compiled program:
 * ``between_chunks(view, step, state, hparams, records, diverged) -> (state, hparams)``:
   after each chunk but a slice's last, at ``step`` environment steps per member: the hook
   may change the members' state (a jitted function of it, which may donate it) and their
-  hyperparameters, and add rows to ``records`` (its own tables);
+  hyperparameters, and add rows to ``records`` (its own tables). ``diverged`` holds the
+  members whose losses or parameters are non-finite now;
+* ``revived(records) -> set``: the members whose last divergence this hook has answered by
+  giving them a finite state (PBT's copies): they count as trained members again, and a
+  second divergence is recorded as a new one;
 * ``arrays() -> dict``: what the hook must keep to resume the slice in progress, for the
   checkpoint (numpy arrays, named under a prefix of its own);
 * ``tables``: the tables it adds rows to (table -> column -> dtype), and ``fingerprint``:
@@ -52,3 +56,5 @@ class Hook(Protocol):
                        diverged: set) -> tuple[Any, HParams]: ...
 
     def arrays(self) -> dict[str, np.ndarray]: ...
+
+    def revived(self, records: Records) -> set: ...

@@ -72,8 +72,7 @@ class HyperparameterChanges:
         members = view.members[: view.n_real]
 
         def fitness():
-            counted = diverged - _replaced_since_diverging(records)
-            return slice_fitness(records.table("evaluations"), members, self.pbt.fitness_window, counted)
+            return slice_fitness(records.table("evaluations"), members, self.pbt.fitness_window, diverged)
 
         change = pbt_lib.change_at(step, self.now, members, view.index, self.pbt, self.schedule, fitness, int(view.population.seeds[0]),
                                    self.tied)
@@ -92,6 +91,9 @@ class HyperparameterChanges:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {f"{SAVED_PREFIX}/{name}": np.asarray(v, np.float32) for name, v in self.now.items()}
+
+    def revived(self, records: Records) -> set:
+        return revived(records)
 
     def _device_hparams(self, view: SliceView) -> HParams:
         """The slice's ``HParams``: the values now for the real members, the padding's own after them."""
@@ -115,12 +117,14 @@ def slice_fitness(evaluations: Mapping[str, np.ndarray], members: np.ndarray, wi
     return pbt_lib.fitness(returns, window, np.isin(members, list(diverged)))
 
 
-def _replaced_since_diverging(records: Records) -> set:
-    """Diverged members that PBT has since replaced by a copy of another: their fitness counts again."""
+def revived(records: Records) -> set:
+    """Members whose last divergence PBT has since answered with a copy of another member: finite again."""
     if "pbt" not in records.schema:
         return set()
-    divergence, rows = records.table("divergence"), records.table("pbt")
-    first = {}
-    for member, step in zip(divergence["member"].tolist(), divergence["step"].tolist()):
-        first[member] = min(step, first.get(member, step))
-    return {m for m, s in zip(rows["member"].tolist(), rows["step"].tolist()) if m in first and s >= first[m]}
+    divergence = records.table("divergence")
+    when = pbt_lib.replaced_at(divergence, records.table("pbt"))
+    last = {}  # member -> (its last divergence's step, the step PBT replaced it at)
+    for member, step, at in zip(divergence["member"].tolist(), divergence["step"].tolist(), when.tolist()):
+        if member not in last or step >= last[member][0]:
+            last[member] = (step, at)
+    return {m for m, (_, at) in last.items() if np.isfinite(at)}

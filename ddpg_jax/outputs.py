@@ -7,7 +7,8 @@ lock are :mod:`ddpg_jax.run_dir`'s, params/ and checkpoint.npz :mod:`ddpg_jax.ch
     episodes.csv        one row per finished training episode
     eval.csv            one row per deterministic evaluation episode
     losses.csv          one row per member and chunk: the chunk's mean of each of the algorithm's metrics
-    divergence.csv      one row per diverged member (non-finite losses or parameters) and the step it happened
+    divergence.csv      one row per divergence (non-finite losses or parameters): member, step, and the step PBT
+                        replaced it with a finite copy (replaced_at; empty: never)
     summary.csv/.md     one row per combination (the .md is what the terminal shows)
     learning_curves.png eval return and training return vs environment steps
     heatmap.png         only for two-dimensional sweeps
@@ -136,17 +137,32 @@ def loss_table(losses: Mapping[str, np.ndarray], population: Population) -> pd.D
     return _with_members(losses, population, ["member", "step"])
 
 
-def divergence_table(divergence: Mapping[str, np.ndarray] | None, population: Population) -> pd.DataFrame:
-    """One row per diverged member: its first step with a non-finite loss or parameters (none: no rows)."""
-    columns = divergence if divergence else {"member": np.zeros(0, np.int32), "step": np.zeros(0, np.int64)}
-    return _with_members(columns, population, ["member"])
+def divergence_table(divergence: Mapping[str, np.ndarray] | None, population: Population,
+                     pbt_rows: Mapping[str, np.ndarray] | None = None) -> pd.DataFrame:
+    """One row per divergence (none: no rows): the member, its first step with a non-finite loss or parameters, and
+    ``replaced_at``, the step at which PBT replaced it with a copy of a finite member (empty: never). A member
+    replaced may diverge again: another row."""
+    from ddpg_jax import pbt as pbt_lib
+
+    columns = dict(divergence) if divergence else {"member": np.zeros(0, np.int32), "step": np.zeros(0, np.int64)}
+    columns["replaced_at"] = pbt_lib.replaced_at(columns, pbt_rows)
+    return _with_members(columns, population, ["member", "step"])
 
 
-def first_divergence(divergence) -> pd.Series:
-    """Member -> the step it diverged at, from a divergence table or its columns (empty: none did)."""
+def _divergences(divergence) -> pd.DataFrame:
+    """A divergence table or its columns as member, step, replaced_at (NaN where never, or not recorded)."""
     if divergence is None or len(divergence["member"]) == 0:
-        return pd.Series(dtype=np.float64)
-    return pd.DataFrame({"member": divergence["member"], "step": divergence["step"]}).groupby("member")["step"].min().astype(np.float64)
+        return pd.DataFrame({"member": np.zeros(0, np.int64), "step": np.zeros(0), "replaced_at": np.zeros(0)})
+    replaced = divergence["replaced_at"] if "replaced_at" in divergence else np.full(len(divergence["member"]), np.nan)
+    return pd.DataFrame({"member": np.asarray(divergence["member"], np.int64), "step": np.asarray(divergence["step"], np.float64),
+                         "replaced_at": np.asarray(replaced, np.float64)})
+
+
+def diverged_at_end(divergence) -> pd.Series:
+    """Member -> the step of the divergence it ended training in (one PBT never replaced), from a divergence table or
+    its columns (empty: none did)."""
+    rows = _divergences(divergence)
+    return rows[rows["replaced_at"].isna()].groupby("member")["step"].min()
 
 
 def table_csv(run_dir: str | Path, table: str) -> Path:
@@ -230,12 +246,14 @@ def member_eval_curves(eval_df: pd.DataFrame, divergence=None) -> pd.DataFrame:
     """Mean eval return per member (rows) and evaluation step (columns).
 
     With a ``divergence`` table, a diverged member's evaluations from its divergence
-    step on are NaN: whatever they measured is not a trained policy's return."""
+    step on are NaN, until PBT replaced it with a finite copy (``replaced_at``, whose own
+    evaluation is still the diverged member's): whatever they measured is not a trained
+    policy's return."""
     curves = eval_df.groupby(["member", "step"])["return"].mean().unstack("step").sort_index()
-    diverged_at = first_divergence(divergence).reindex(curves.index).to_numpy()
-    if np.isfinite(diverged_at).any():
-        with np.errstate(invalid="ignore"):
-            curves = curves.mask(curves.columns.to_numpy(np.float64)[None, :] >= diverged_at[:, None])
+    steps = curves.columns.to_numpy(np.float64)
+    for member, start, end in _divergences(divergence).itertuples(index=False):
+        if member in curves.index:
+            curves.loc[member, (steps >= start) & ~(steps > end)] = np.nan  # NaN end: to the last evaluation
     return curves
 
 
@@ -271,7 +289,7 @@ def summarise(eval_df: pd.DataFrame, loss_df: pd.DataFrame, population: Populati
     curves = member_eval_curves(eval_df, divergence)
     final = curves.iloc[:, -1]
     solve_steps = steps_to_solve(curves, threshold)
-    diverged_at = first_divergence(divergence)
+    diverged_at = diverged_at_end(divergence)
     last_losses = loss_df[loss_df["step"] == loss_df["step"].max()].set_index("member")
     members = member_frame(population).set_index("member")
     rows = []
@@ -468,7 +486,7 @@ def write_results(run_dir: str | Path, result, population: Population, title: st
     episodes = episode_table(result.episodes, population)
     evaluations = eval_table(result.evaluations, population)
     losses = loss_table(result.losses, population)
-    divergence = divergence_table(getattr(result, "divergence", None), population)
+    divergence = divergence_table(getattr(result, "divergence", None), population, getattr(result, "pbt", None))
     summary = summarise(evaluations, losses, population, threshold, divergence)
     tables = {"episodes": episodes, "evaluations": evaluations, "losses": losses, "divergence": divergence, "summary": summary}
     for table, df in tables.items():
@@ -519,7 +537,8 @@ def write_pbt_results(run_dir: str | Path, result, population: Population, pbt, 
     if pbt is None:
         return ""
     write_table(pbt_table(result.pbt, population), run_dir / TABLE_FILES["pbt"])
-    finals = final_member_returns(eval_table(result.evaluations, population), divergence_table(result.divergence, population))
+    finals = final_member_returns(eval_table(result.evaluations, population),
+                                  divergence_table(result.divergence, population, result.pbt))
     if finals.dropna().empty:
         return "PBT: every member diverged; no schedule written"
     best = best_member(finals)
@@ -582,7 +601,7 @@ def write_finished_run(run_dir: str | Path, spec, population: Population, result
 
 def divergence_warning(divergence, population: Population, most: int = 4) -> str | None:
     """One line naming the combinations with diverged members, how many and from which step; None if none diverged."""
-    first = first_divergence(divergence)
+    first = diverged_at_end(divergence)
     if first.empty:
         return None
     per_combination = first.groupby(population.combination[first.index.to_numpy()])

@@ -438,6 +438,22 @@ def exploit_rows(step: int, members: np.ndarray, decision: Decision, before: Map
     return rows
 
 
+def replaced_at(divergence: Mapping[str, np.ndarray], pbt_rows: Mapping[str, np.ndarray] | None) -> np.ndarray:
+    """For each divergence row (``member``, ``step``), the step at which PBT next replaced that member with a copy of
+    another (float64; NaN: never). A copy at step ``s`` follows the evaluation at ``s``, so that evaluation is still
+    the diverged member's; every later one is the copy's."""
+    members, steps = (np.asarray(divergence[c]) for c in ("member", "step"))
+    out = np.full(members.shape, np.nan)
+    if not pbt_rows or len(pbt_rows["member"]) == 0:
+        return out
+    copied, at = np.asarray(pbt_rows["member"]), np.asarray(pbt_rows["step"], np.float64)
+    for i, (member, step) in enumerate(zip(members.tolist(), steps.tolist())):
+        later = at[(copied == member) & (at >= step)]
+        if later.size:
+            out[i] = later.min()
+    return out
+
+
 def pbt_columns(pbt: PBT | None) -> dict:
     """The ``pbt`` table's columns and dtypes (``pbt.csv``)."""
     if pbt is None:

@@ -273,7 +273,7 @@ def test_the_schedule_follows_the_lineage():
 
 
 # --------------------------------------------------------------------------- whole runs (ddpg_jax.driver)
-from ddpg_jax import driver, hparam_changes  # noqa: E402
+from ddpg_jax import driver, hparam_changes, outputs  # noqa: E402
 
 RUN = CONFIG.replace(total_steps=500)
 RUN_PBT = PBT(interval=200, fraction=0.25, explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Resample(1e-5, 1e-2, log=True)})
@@ -426,6 +426,32 @@ def test_a_diverged_member_that_pbt_replaced_competes_again(run_trainer):
     first, second = rows["step"] == 200, rows["step"] == 400
     assert sorted(rows["member"][first].tolist()) == [4, 5, 6, 7] and np.all(rows["fitness"][first] == -np.inf)
     assert second.sum() == 4 and np.all(np.isfinite(rows["fitness"][second])), rows
+    # and the outputs count them again: their evaluations after the copy are kept, none ends training diverged
+    divergence = outputs.divergence_table(result.divergence, population, result.pbt)
+    assert divergence["replaced_at"].tolist() == [200.0] * 4
+    curves = outputs.member_eval_curves(outputs.eval_table(result.evaluations, population), divergence)
+    assert curves.loc[[4, 5, 6, 7], [100, 200]].isna().all().all() and curves.loc[[4, 5, 6, 7], 300:].notna().all().all()
+    assert outputs.diverged_at_end(divergence).empty and outputs.divergence_warning(divergence, population) is None
+    summary = outputs.summarise(outputs.eval_table(result.evaluations, population), outputs.loss_table(result.losses, population),
+                                population, None, divergence)
+    assert summary["diverged"].tolist() == [0, 0] and summary["seeds_in_mean"].tolist() == [4, 4]
+
+
+@pytest.mark.slow
+def test_a_replaced_member_that_diverges_again_is_recorded_again(run_trainer):
+    """Members 4-7 diverge in their first chunk; PBT replaces them at step 200 and resamples their reward_scale into
+    [1e30, 1e31], so they diverge again: a second row each, replaced again at 400, and a third after it, which no copy
+    answers: they end training diverged, and only then."""
+    population = make_population(RUN, {"reward_scale": [1.0, 1e30]}, seeds=4)
+    result = driver.run_population(RUN, population, trainer=run_trainer,
+                                   pbt=PBT(interval=200, fraction=0.5, explore={"reward_scale": Resample(1e30, 1e31, probability=1.0)}))
+    divergence = outputs.divergence_table(result.divergence, population, result.pbt)
+    per_member = divergence.groupby("member")["step"].apply(list)
+    assert sorted(per_member.index.tolist()) == [4, 5, 6, 7]
+    for steps in per_member:  # diverged in (0, 200], again in (200, 400] after the copy at 200, again after 400
+        assert len(steps) == 3 and steps[0] <= 200 < steps[1] <= 400 < steps[2] <= 500, steps
+    assert divergence["replaced_at"].fillna(-1).tolist() == [200.0, 400.0, -1] * 4
+    assert sorted(outputs.diverged_at_end(divergence).index.tolist()) == [4, 5, 6, 7]
 
 
 @pytest.mark.slow
