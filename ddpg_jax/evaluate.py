@@ -153,15 +153,20 @@ def evaluate_run(run_dir: str | Path, episodes: int = 10, members: Sequence[int]
 
 def in_jax_eval(run_dir: str | Path, actor: str = "final") -> pd.Series | None:
     """Each member's in-JAX evaluation return (the mean over an evaluation's episodes) of ``actor``:
-    at the last evaluation for ``final``, its best evaluation for ``best``; None without ``eval.csv``."""
+    at the last evaluation for ``final``; for ``best``, the best evaluation of the actor it holds (after a PBT copy,
+    its parent's: :func:`ddpg_jax.pbt.best_eval_returns`); None without ``eval.csv``."""
     from ddpg_jax import outputs
+    from ddpg_jax import pbt as pbt_lib
 
     eval_path = outputs.table_csv(run_dir, "evaluations")
     if not eval_path.is_file():
         return None
     per_eval = pd.read_csv(eval_path).groupby(["member", "step"])["return"].mean()
     if actor == "best":
-        return per_eval.groupby("member").max()
+        pbt_path = outputs.table_csv(run_dir, "pbt")
+        copies = pd.read_csv(pbt_path) if pbt_path.is_file() else None
+        best = pbt_lib.best_eval_returns(per_eval.to_dict(), copies)
+        return pd.Series(best, dtype=np.float64).rename_axis("member").sort_index()
     return per_eval.xs(per_eval.index.get_level_values("step").max(), level="step")
 
 

@@ -438,13 +438,18 @@ def exploit_rows(step: int, members: np.ndarray, decision: Decision, before: Map
     return rows
 
 
+def _no_rows(rows) -> bool:
+    """Whether a table (a dict of columns or a DataFrame; None or {} when there is none) has no rows."""
+    return rows is None or len(rows) == 0 or len(rows["member"]) == 0
+
+
 def replaced_at(divergence: Mapping[str, np.ndarray], pbt_rows: Mapping[str, np.ndarray] | None) -> np.ndarray:
     """For each divergence row (``member``, ``step``), the step at which PBT next replaced that member with a copy of
     another (float64; NaN: never). A copy at step ``s`` follows the evaluation at ``s``, so that evaluation is still
     the diverged member's; every later one is the copy's."""
     members, steps = (np.asarray(divergence[c]) for c in ("member", "step"))
     out = np.full(members.shape, np.nan)
-    if not pbt_rows or len(pbt_rows["member"]) == 0:
+    if _no_rows(pbt_rows):
         return out
     copied, at = np.asarray(pbt_rows["member"]), np.asarray(pbt_rows["step"], np.float64)
     for i, (member, step) in enumerate(zip(members.tolist(), steps.tolist())):
@@ -452,6 +457,29 @@ def replaced_at(divergence: Mapping[str, np.ndarray], pbt_rows: Mapping[str, np.
         if later.size:
             out[i] = later.min()
     return out
+
+
+def best_eval_returns(per_eval: Mapping[tuple[int, int], float], pbt_rows: Mapping[str, np.ndarray] | None) -> dict[int, float]:
+    """Each member's best in-JAX evaluation return, as its ``best_actor`` holds it: a copy takes the parent's best actor
+    and best return with it, so after a copy a member's best is its parent's then, not the maximum of its own id's
+    evaluations. ``per_eval`` maps (member, step) to that evaluation's mean return.
+
+    In each step's order: every member's evaluation at the step updates its best, then that step's copies (which
+    follow the evaluation) give each child its parent's best.
+    """
+    copies: dict[int, list] = {}
+    if not _no_rows(pbt_rows):
+        for step, child, parent in zip(*(np.asarray(pbt_rows[c]).tolist() for c in ("step", "member", "parent"))):
+            copies.setdefault(int(step), []).append((int(child), int(parent)))
+    best: dict[int, float] = {}
+    for step in sorted({s for _, s in per_eval} | set(copies)):
+        for (member, at), value in per_eval.items():
+            if at == step:
+                best[member] = max(best.get(member, -np.inf), float(value))
+        before = dict(best)
+        for child, parent in copies.get(step, ()):
+            best[child] = before.get(parent, -np.inf)
+    return best
 
 
 def pbt_columns(pbt: PBT | None) -> dict:

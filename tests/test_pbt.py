@@ -618,3 +618,19 @@ def test_exploring_or_scheduling_a_tied_field_is_refused_in_one_line(block):
               else {"schedule": Schedule.from_json({"steps": [0, 200], "values": {"ou_min_sigma": [0.3, 0.2]}})})
     with pytest.raises(ConfigError, match="'ou_min_sigma', which is tied to 'ou_max_sigma'.*set 'ou_max_sigma' instead"):
         driver.run_population(RUN, population, **kwargs)
+
+
+def test_a_copys_best_evaluation_is_its_parents_not_the_maximum_of_its_id():
+    """``--actor best``'s in-JAX number: member 1 scored 50 before it was replaced (at step 200) by a copy of member 0,
+    whose best then was 30; the copy's best actor is 0's, so 1's best is 30 until it beats it (40 at 300: still
+    30 < 40 counts), not 50. A member never copied keeps the maximum of its own evaluations."""
+    from ddpg_jax.pbt import best_eval_returns
+
+    per_eval = {(0, 100): 30.0, (0, 200): 20.0, (0, 300): 25.0,
+                (1, 100): 50.0, (1, 200): -10.0, (1, 300): 40.0,
+                (2, 100): 5.0, (2, 200): 60.0, (2, 300): 1.0}
+    copies = {"step": np.array([200]), "member": np.array([1]), "parent": np.array([0])}
+    assert best_eval_returns(per_eval, copies) == {0: 30.0, 1: 40.0, 2: 60.0}
+    per_eval[(1, 300)] = 10.0  # below the parent's 30 it took with the copy
+    assert best_eval_returns(per_eval, copies)[1] == 30.0
+    assert best_eval_returns(per_eval, None) == {0: 30.0, 1: 50.0, 2: 60.0}
