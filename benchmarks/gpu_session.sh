@@ -206,7 +206,7 @@ part_pbt_pairs() {  # #39: PBT from swimmer_best's recipe against its no-PBT twi
     # Four 16-member runs share the card (the kernel physics, what auto picks there); each trains until --time-limit and
     # comes back evaluated on Gymnasium (final and best actors) in $OUT/pair_ARM-BASE.tar.gz; the next command resumes.
     export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
-    local CHAIN_S="${CHAIN_S:-540}" RUN_LIMIT_S="${RUN_LIMIT_S:-440}"
+    local CHAIN_S="${CHAIN_S:-580}" RUN_LIMIT_S="${RUN_LIMIT_S:-500}"  # four together took 410 s to train on an H200
     mkdir -p /tmp/pairs
     for base in 0 1000; do
         for arm in "pbt pbt_swimmer_best.py" "fixed swimmer_best.py --seeds 16"; do
