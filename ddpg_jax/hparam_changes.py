@@ -72,6 +72,9 @@ class HyperparameterChanges:
         members = view.members[: view.n_real]
 
         def fitness():
+            if self.pbt.fitness == "train":
+                since = step - self.pbt.fitness_window * self.config.eval_every
+                return train_fitness(records.table("episodes"), members, since, step, diverged)
             return slice_fitness(records.table("evaluations"), members, self.pbt.fitness_window, diverged)
 
         change = pbt_lib.change_at(step, self.now, members, view.index, self.pbt, self.schedule, fitness, int(view.population.seeds[0]),
@@ -115,6 +118,19 @@ def slice_fitness(evaluations: Mapping[str, np.ndarray], members: np.ndarray, wi
         for m in np.unique(member[at]):
             returns[position[int(m)], j] = np.mean(value[at & (member == m)])
     return pbt_lib.fitness(returns, window, np.isin(members, list(diverged)))
+
+
+def train_fitness(episodes: Mapping[str, np.ndarray], members: np.ndarray, since: int, step: int, diverged) -> np.ndarray:
+    """PBT's ``fitness="train"``: each member's mean return over its training episodes that ended in ``(since, step]``
+    (-inf if diverged or none ended there)."""
+    member, end, value = (np.asarray(episodes[c]) for c in ("member", "step", "return"))
+    window = (end > since) & (end <= step)
+    returns = np.full((members.size, 1), np.nan)
+    for i, m in enumerate(members.tolist()):
+        mine = value[window & (member == m)]
+        if mine.size:
+            returns[i, 0] = np.mean(mine, dtype=np.float64)
+    return pbt_lib.fitness(returns, 1, np.isin(members, list(diverged)))
 
 
 def revived(records: Records) -> set:

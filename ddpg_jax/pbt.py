@@ -68,6 +68,9 @@ class Resample:
 Explore = Union[Perturb, Resample]
 
 
+FITNESS_SOURCES = ("eval", "train")  # PBT.fitness: the in-JAX evaluations, or the training episodes
+
+
 @dataclasses.dataclass(frozen=True)
 class PBT:
     """The ``pbt`` block of a config file: when and how the population exploits and explores."""
@@ -75,7 +78,9 @@ class PBT:
     interval: int  # environment steps between exploit steps: a multiple of eval_every, less than total_steps
     explore: Mapping[str, Explore]  # sweepable field -> how it is explored
     fraction: float = 0.25  # of the members replaced at each exploit step (the bottom), by copies of the top as many
-    fitness_window: int = 1  # a member's fitness: its mean in-JAX evaluation return over its last this many evaluations
+    fitness_window: int = 1  # a member's fitness: its mean return over its last this many evaluations (or eval intervals)
+    fitness: str = "eval"  # what it averages: "eval", the in-JAX evaluations; "train", the training episodes that ended
+    # in those intervals, exploration noise included (on a sparse reward they see a goal reached by exploring)
     copy_buffer: bool = True  # a replaced member takes its parent's replay buffer (False: keeps its own)
     seed: int = 0  # of the exploit/explore decisions, with the first member's seed (so another base_seed is another run)
 
@@ -128,9 +133,11 @@ def validate(pbt, config: Config, swept: tuple = (), population_size: int | None
         raise ConfigError(f"pbt.fitness_window={pbt.fitness_window} evaluations (one every eval_every={config.eval_every} steps) "
                           f"reaches back past the exploit step before (pbt.interval={pbt.interval}), into the returns of members "
                           f"since replaced; use fitness_window <= {pbt.interval // config.eval_every}")
-    if config.eval_episodes == 0:
+    if pbt.fitness not in FITNESS_SOURCES:
+        raise ConfigError(f"pbt.fitness must be one of {', '.join(map(repr, FITNESS_SOURCES))}, got {pbt.fitness!r}")
+    if config.eval_episodes == 0 and pbt.fitness == "eval":
         raise ConfigError("pbt ranks members by their in-JAX evaluations, and eval_episodes=0: every member's fitness would be "
-                          "-inf; use eval_episodes >= 1")
+                          "-inf; use eval_episodes >= 1 or pbt.fitness='train'")
     if not isinstance(pbt.copy_buffer, bool):
         raise ConfigError(f"pbt.copy_buffer must be True or False, got {pbt.copy_buffer!r}")
     if isinstance(pbt.seed, bool) or not isinstance(pbt.seed, int) or not 0 <= pbt.seed < 2**32:

@@ -29,6 +29,7 @@ from ddpg_jax import checkpoint as ckpt
 from ddpg_jax import renamed
 from ddpg_jax.cluster import to_host
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
+from ddpg_jax.pbt import PBT
 from ddpg_jax.population import Population
 from ddpg_jax.records import Records, Schema
 from ddpg_jax.sharding import pad_members
@@ -194,7 +195,8 @@ def _with_later_defaults(meta: dict) -> dict:
     config = {**Config().to_dict(), **renamed.migrate_config(meta.get("config", {}))}
     members = len(meta.get("seeds", []))
     defaults = {name: [float(np.float32(config[name]))] * members for name in SWEEPABLE_FIELDS}
-    return {**meta, "config": config, "hparams": {**defaults, **meta.get("hparams", {})}}
+    later = {"pbt": PBT.from_json(meta["pbt"]).to_json()} if "pbt" in meta else {}  # its fields added since, at their defaults
+    return {**meta, "config": config, "hparams": {**defaults, **meta.get("hparams", {})}, **later}
 
 
 def _with_later_hparams(arrays: dict) -> dict:

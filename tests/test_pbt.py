@@ -90,6 +90,7 @@ def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     (dict(fraction=0.0), "fraction=0.0 replaces no member"),
     (dict(fitness_window=3), "reaches back past the exploit step before"),
     (dict(fitness_window=0), "fitness_window"),
+    (dict(fitness="training"), "pbt.fitness must be one of 'eval', 'train'"),
     (dict(explore={}), "at least one sweepable field"),
     (dict(explore={"hidden_sizes": Perturb(1, 2)}), "static field"),
     (dict(explore={"ou_thetta": Perturb(0.1, 0.2)}), "did you mean 'ou_theta'"),
@@ -634,3 +635,19 @@ def test_a_copys_best_evaluation_is_its_parents_not_the_maximum_of_its_id():
     per_eval[(1, 300)] = 10.0  # below the parent's 30 it took with the copy
     assert best_eval_returns(per_eval, copies)[1] == 30.0
     assert best_eval_returns(per_eval, None) == {0: 30.0, 1: 50.0, 2: 60.0}
+
+
+def test_train_fitness_is_the_mean_return_of_the_training_episodes_that_ended_in_the_window():
+    """``PBT(fitness="train")``: episodes that ended in (since, step] count, earlier or later ones do not; a member with
+    none there, or diverged, ranks last (-inf). And it needs no in-JAX evaluation."""
+    episodes = {"member": np.array([0, 0, 0, 1, 1, 2, 3]), "step": np.array([100, 250, 300, 299, 301, 150, 260]),
+                "return": np.array([1000.0, 10.0, 20.0, -5.0, 500.0, 7.0, 3.0])}
+    got = hparam_changes.train_fitness(episodes, np.array([0, 1, 2, 3]), since=200, step=300, diverged={3})
+    np.testing.assert_array_equal(got, [15.0, -5.0, -np.inf, -np.inf])
+    validate(PBT(interval=200, explore=EXPLORE, fitness="train"), CONFIG.replace(eval_episodes=0))
+    with pytest.raises(ConfigError, match="eval_episodes=0"):
+        validate(PBT(interval=200, explore=EXPLORE), CONFIG.replace(eval_episodes=0))
+    assert PBT.from_json(PBT(interval=200, explore=EXPLORE, fitness="train").to_json()).fitness == "train"
+    old = PBT(interval=200, explore=EXPLORE).to_json()
+    del old["fitness"]  # a config.json or checkpoint written before the field existed
+    assert PBT.from_json(old).fitness == "eval"
