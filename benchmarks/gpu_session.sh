@@ -28,8 +28,10 @@ out="${OUT:-/tmp/out}"; mkdir -p "$out"
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,utilization.gpu --format=csv,noheader 2>/dev/null | tee "$out/device.txt"
 python3 -c "import jax, flax, optax, mujoco; print('jax', jax.__version__, jax.devices(), 'flax', flax.__version__, 'optax', optax.__version__, 'mujoco', mujoco.__version__)" 2>&1 | tee -a "$out/device.txt"
 
-run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt
+run() {  # run NAME TIMEOUT_S COMMAND...: one part, its log in $out/NAME.txt (NAME-2.txt, ... if a part wrote NAME already)
     local name=$1 limit=$2; shift 2
+    local n=2 base=$name
+    while [ -e "$out/$name.txt" ]; do name="$base-$n"; n=$((n + 1)); done
     echo "+ [$name, ${limit}s] $*"
     local t0=$SECONDS
     timeout "$limit" bash -c "$*" 2>&1 | grep -v "Failed to import warp\|Failed to import mujoco_warp" | tee "$out/$name.txt"
