@@ -205,21 +205,12 @@ part_kernel_quick() {  # the kernel in about 4 minutes, for a call with little d
 }
 
 part_pbt_pairs() {  # #39: PBT from swimmer_best's recipe against its no-PBT twin, at two base seeds, side by side
-    # Four 16-member runs share the card (the kernel physics, what auto picks there); each trains until --time-limit and
-    # comes back evaluated on Gymnasium (final and best actors) in $OUT/pair_ARM-BASE.tar.gz; the next command resumes.
-    export XLA_PYTHON_CLIENT_MEM_FRACTION=0.2
-    local CHAIN_S="${CHAIN_S:-580}" RUN_LIMIT_S="${RUN_LIMIT_S:-500}"  # four together took 410 s to train on an H200
-    mkdir -p /tmp/pairs
-    for base in 0 1000; do
-        for arm in "pbt pbt_swimmer_best.py" "fixed swimmer_best.py --seeds 16"; do
-            set -- $arm
-            local name=$1 file=$2 run_dir="/tmp/pairs/$1-$base"; shift 2
-            train_and_bring_back "pair_$name-$base" "$run_dir" gymnasium_eval_best.csv \
-                "python3 -m ddpg_jax.evaluate $run_dir --episodes 10 && python3 -m ddpg_jax.evaluate $run_dir --episodes 10 --actor best" \
-                python3 -m ddpg_jax.run "experiments/$file" "$@" --base-seed "$base" --set "physics=${PHYSICS:-auto}" --out "$run_dir" &
-        done
-    done
-    wait
+    # Four 16-member runs share the card through run_all (resumed by the next command on the warm machine, each evaluated
+    # on Gymnasium, final and best actors, as soon as it is done); the finished ones come back in $OUT/pairs.tar.gz.
+    # Four together took 410 s to train on an H200.
+    run pbt_pairs "${CHAIN_S:-590}" python3 experiments/run_all.py --out /tmp/pairs --parallel 4 --time-limit "${RUN_LIMIT_S:-500}" \
+        --only pbt_swimmer_best_0,swimmer_best_16_0,pbt_swimmer_best_1000,swimmer_best_16_1000 --evaluate-best \
+        --set "physics=${PHYSICS:-auto}" --bundle "$out/pairs.tar.gz"
 }
 
 part_pbt_all() {  # #27's GPU runs together on one card: the six Swimmer runs and pbt_swimmer_best, each resumable

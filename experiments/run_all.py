@@ -15,6 +15,8 @@ Fig. 12) are drawn.
     python experiments/run_all.py --out runs/report                       # everything
     python experiments/run_all.py --out runs/report --only table1_fig9,fig8_theta --parallel 2
     python experiments/run_all.py --out runs/report_small --seeds 4 --set hidden_sizes=64,64   # a labelled smaller size
+    python experiments/run_all.py --out /tmp/pairs --only pbt_swimmer_best_0,swimmer_best_16_0 --parallel 2 \
+        --time-limit 500 --evaluate-best --bundle out/pairs.tar.gz     # resumed by the same command, bundled as they finish
 
 ``--seeds`` and ``--set`` change every new run alike (each run's ``config.json`` records its
 command), for a reduced-size report on a machine that cannot afford the full one.
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -37,6 +40,7 @@ from ddpg_jax.run_files import run_status  # noqa: E402  (light: no JAX in this 
 
 HERE = Path(__file__).parent
 GRACE_S = 60.0  # past --time-limit, how long a run may take to finish its chunk before SIGINT
+EVALUATED = {"final": "gymnasium_summary.md", "best": "gymnasium_summary_best.md"}  # what ddpg_jax.evaluate --actor writes
 
 # name -> (config file, extra command-line arguments)
 EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
@@ -54,6 +58,10 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     "swimmer_best": ("swimmer_best.py", ["--checkpoint-every", "2"]),
     "swimmer_sweep": ("swimmer_sweep.py", ["--checkpoint-every", "2"]),
     "swimmer_sweep_no_layer_norm": ("swimmer_sweep.py", ["--set", "layer_norm=false", "--checkpoint-every", "2"]),
+    # PBT from swimmer_best's recipe and its no-PBT twin (the same 16 seeds), at two base seeds
+    **{f"{arm}_{base}": (file, [*extra, "--base-seed", str(base), "--checkpoint-every", "2"])
+       for base in (0, 1000) for arm, file, extra in [("pbt_swimmer_best", "pbt_swimmer_best.py", []),
+                                                       ("swimmer_best_16", "swimmer_best.py", ["--seeds", "16"])]},
 }
 
 # figure name -> (runs, labels, title)
@@ -151,6 +159,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, help="seeds per combination for every new run (default: each config's own)")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="a config override for every new run (repeatable), as ddpg_jax.run --set")
+    parser.add_argument("--evaluate-best", action="store_true",
+                        help="also evaluate each member's best-evaluation actor on Gymnasium (ddpg_jax.evaluate --actor best)")
+    parser.add_argument("--bundle", type=Path, metavar="FILE.tar.gz",
+                        help="at the end, every finished run's directory without its checkpoint and params, in one file")
     args = parser.parse_args(argv)
     names = args.only.split(",") if args.only else list(EXPERIMENTS)
     unknown = [n for n in names if n not in EXPERIMENTS]
@@ -161,10 +173,14 @@ def main(argv=None) -> int:
     evaluations = []  # on the CPU (Gymnasium), each as soon as its run is done
 
     def evaluate(name: str) -> None:
-        if not (args.out / name / "gymnasium_summary.md").is_file():
+        actors = ["final", "best"] if args.evaluate_best else ["final"]
+        todo = [a for a in actors if not (args.out / name / EVALUATED[a]).is_file()]
+        if todo:
             log = open(args.out / f"{name}.eval.log", "w")
-            cmd = [sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes)]
-            evaluations.append((subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log))
+            cmds = [[sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes),
+                     "--actor", actor] for actor in todo]
+            script = " && ".join(" ".join(map(shlex.quote, cmd)) for cmd in cmds)  # one after the other, beside the training
+            evaluations.append((subprocess.Popen(["bash", "-c", script], stdout=log, stderr=subprocess.STDOUT), log))
 
     for name in names:
         if status(args.out / name) == "done":
@@ -180,7 +196,28 @@ def main(argv=None) -> int:
             subprocess.run([sys.executable, str(HERE / "compare.py"), *[str(args.out / r) for r in runs],
                             "--labels", labels, "--title", title, "--out", str(args.out / f"{figure}.png")])
     print(timing_table(names, args.out, codes))
+    if args.bundle is not None:
+        finished = [n for n in names if status(args.out / n) == "done"]
+        print(f"bundled {len(finished)} finished runs into {bundle(args.out, finished, args.bundle)}")
     return 0 if all(status(args.out / n) == "done" for n in names) else 1
+
+
+def bundle(out: Path, names: list[str], path: Path) -> Path:
+    """``names``' run directories under ``out``, without their checkpoints and parameters, as one ``.tar.gz``
+    (written whole or not at all): what a machine that is given back can hand over."""
+    import tarfile
+
+    def light(info: tarfile.TarInfo):
+        parts = Path(info.name).parts
+        return None if "checkpoint.npz" in parts or (len(parts) > 1 and parts[1] == "params") else info
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.partial")
+    with tarfile.open(partial, "w:gz") as tar:
+        for name in names:
+            tar.add(out / name, arcname=name, filter=light)
+    partial.replace(path)
+    return path
 
 
 if __name__ == "__main__":

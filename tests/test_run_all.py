@@ -74,11 +74,18 @@ def test_runs_two_at_once_and_evaluates_on_gymnasium(tmp_path, monkeypatch):
                                                  "b": (str(tmp_path / "tiny.py"), ["--set", "tau=0.05"])})
     monkeypatch.setattr(run_all, "COMPARISONS", {"ab": (["a", "b"], "A,B", "tiny")})
     out = tmp_path / "report"
-    assert run_all.main(["--out", str(out), "--parallel", "2", "--episodes", "1"]) == 0
+    assert run_all.main(["--out", str(out), "--parallel", "2", "--episodes", "1", "--evaluate-best",
+                         "--bundle", str(tmp_path / "back" / "runs.tar.gz")]) == 0
     for name, tau in [("a", 0.01), ("b", 0.05)]:
         assert run_all.status(out / name) == "done"
         assert json.loads((out / name / "config.json").read_text())["config"]["tau"] == pytest.approx(tau)
         assert "Gymnasium" in (out / name / "gymnasium_summary.md").read_text()
+        assert "best" in (out / name / "gymnasium_summary_best.md").read_text()
+    import tarfile
+
+    with tarfile.open(tmp_path / "back" / "runs.tar.gz") as tar:
+        names = tar.getnames()
+    assert {"a/summary.csv", "b/gymnasium_eval_best.csv"} <= set(names) and not any("/params" in n for n in names)
     assert (out / "ab.png").stat().st_size > 0
     # a second call finds everything done and runs nothing
     before = (out / "a" / "summary.csv").stat().st_mtime_ns
@@ -157,3 +164,17 @@ def test_run_status_is_the_one_answer_to_is_this_run_finished(tmp_path):
     assert run_status(run) == "interrupted"
     checkpoint.remove_checkpoint(run)
     assert run_status(run) == "done"
+
+
+def test_the_bundle_holds_the_runs_without_checkpoints_or_params(tmp_path):
+    import tarfile
+
+    for name in ("a", "b"):
+        (tmp_path / name / "params" / "actor").mkdir(parents=True)
+        (tmp_path / name / "params" / "actor" / "x").write_text("weights")
+        (tmp_path / name / "checkpoint.npz").write_text("state")
+        (tmp_path / name / "summary.csv").write_text("s")
+    path = run_all.bundle(tmp_path, ["a", "b"], tmp_path / "out" / "runs.tar.gz")
+    with tarfile.open(path) as tar:
+        assert sorted(tar.getnames()) == ["a", "a/summary.csv", "b", "b/summary.csv"]
+    assert not list((tmp_path / "out").glob(".*partial"))
