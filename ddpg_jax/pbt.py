@@ -211,8 +211,11 @@ class Decision(NamedTuple):
 def fitness(returns: np.ndarray, window: int, diverged: np.ndarray) -> np.ndarray:
     """``[n]``: the mean of each member's last ``window`` evaluation returns (``returns`` [n, evaluations]); -inf where diverged."""
     recent = np.asarray(returns, np.float64)[:, -window:]
-    with np.errstate(invalid="ignore"):
-        value = np.nanmean(recent, axis=1) if recent.shape[1] else np.full(recent.shape[0], -np.inf)
+    seen = ~np.isnan(recent)
+    count = seen.sum(axis=1)
+    total = np.where(seen, recent, 0.0).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):  # a member with no return: 0/0, NaN, then -inf below
+        value = total / count
     value = np.where(np.isfinite(value) & ~np.asarray(diverged, bool), value, -np.inf)
     return value
 
