@@ -505,6 +505,24 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
             assert f"grid_x = {math.prod(batch) // planar_chain.KERNEL_BLOCK} : i32, grid_y = 1 : i32, grid_z = 1" in module, name
 
 
+def test_the_kernel_holds_one_copy_of_the_dynamics(monkeypatch):
+    """The kernel loops over the frame skip and the RK4 stages: lowered for CUDA its module is a fraction of the
+    straight-line kernel's (16 copies of the dynamics at a frame skip of 4), whose Triton compile took minutes on an
+    H100 where this one's takes about a second on an H200 (benchmarks/RESULTS.md)."""
+    export = pytest.importorskip("jax.export")
+    monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")
+    chain = planar_chain.chain_from_model(MODEL)
+    check = [export.DisabledSafetyCheck.custom_call("__gpu$xla.gpu.triton")]
+    sizes = {}
+    with jax.enable_x64(False):
+        args = [jax.ShapeDtypeStruct((4096, n), jnp.float32) for n in (5, 5, 2)]
+        for unroll in (None, True):  # the kernel as every caller gets it, and the straight line
+            kwargs = {} if unroll is None else {"unroll": unroll}
+            fn = jax.jit(lambda q, v, u, kwargs=kwargs: planar_chain.step_kernel(chain, q, v, u, FRAME_SKIP, **kwargs))
+            sizes[unroll] = len(export.export(fn, platforms=["cuda"], disabled_checks=check)(*args).mlir_module())
+    assert sizes[None] * 4 < sizes[True], sizes
+
+
 @pytest.mark.slow
 def test_kernel_edges_are_steps():
     """What ``step`` takes, ``step_kernel`` takes alike: no envs (shape kept, no kernel
