@@ -505,6 +505,7 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
             assert f"grid_x = {math.prod(batch) // planar_chain.KERNEL_BLOCK} : i32, grid_y = 1 : i32, grid_z = 1" in module, name
 
 
+@pytest.mark.slow
 def test_the_kernel_holds_one_copy_of_the_dynamics(monkeypatch):
     """The kernel loops over the frame skip and the RK4 stages: lowered for CUDA its module is a fraction of the
     straight-line kernel's (16 copies of the dynamics at a frame skip of 4), whose Triton compile took minutes on an
