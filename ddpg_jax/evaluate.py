@@ -26,10 +26,10 @@ import numpy as np
 import pandas as pd
 
 import envs
+from ddpg_jax.run_files import GYMNASIUM_EVAL_FILE, GYMNASIUM_SUMMARY_FILE, actor_suffix
 
 # What this module writes into a run directory, per --actor (the final actor's files have no suffix); see run_dir.RUN_PATHS.
-EVAL_FILE = "gymnasium_eval{suffix}.csv"
-SUMMARY_FILE = "gymnasium_summary{suffix}.md"
+EVAL_FILE, SUMMARY_FILE = GYMNASIUM_EVAL_FILE, GYMNASIUM_SUMMARY_FILE
 RUN_DIR_PATTERNS = tuple(re.escape(name).replace(re.escape("{suffix}"), r"(_\w+)?") for name in (EVAL_FILE, SUMMARY_FILE))
 
 
@@ -223,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     population = spec.population()
     asked = range(population.size) if args.member is None else dict.fromkeys(args.member)
     left_out = [m for m in asked if m not in set(df["member"].tolist())]
-    suffix = "" if args.actor == "final" else f"_{args.actor}"
+    suffix = actor_suffix(args.actor)
     df.to_csv(run_dir / EVAL_FILE.format(suffix=suffix), index=False)
     summary = summarise(df, run_dir, spec.threshold, args.actor, [int(population.combination[m]) for m in left_out])
     text = f"# Gymnasium {gymnasium_id(spec.config.env)} evaluation of {args.run_dir} ({args.actor} actor)\n\n"

@@ -134,13 +134,10 @@ def train_fitness(episodes: Mapping[str, np.ndarray], members: np.ndarray, since
 
 
 def revived(records: Records) -> set:
-    """Members whose last divergence PBT has since answered with a copy of another member: finite again."""
+    """Members whose divergences PBT has all answered with a copy of another member: finite again. (A divergence no
+    copy followed is open, as :func:`ddpg_jax.outputs.diverged_at_end` reads ``divergence.csv``.)"""
     if "pbt" not in records.schema:
         return set()
     divergence = records.table("divergence")
-    when = pbt_lib.replaced_at(divergence, records.table("pbt"))
-    last = {}  # member -> (its last divergence's step, the step PBT replaced it at)
-    for member, step, at in zip(divergence["member"].tolist(), divergence["step"].tolist(), when.tolist()):
-        if member not in last or step >= last[member][0]:
-            last[member] = (step, at)
-    return {m for m, (_, at) in last.items() if np.isfinite(at)}
+    open_ = np.isnan(pbt_lib.replaced_at(divergence, records.table("pbt")))
+    return set(divergence["member"].tolist()) - set(divergence["member"][open_].tolist())

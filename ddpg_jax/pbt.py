@@ -481,11 +481,13 @@ def best_eval_returns(per_eval: Mapping[tuple[int, int], float], pbt_rows: Mappi
     if not _no_rows(pbt_rows):
         for step, child, parent in zip(*(np.asarray(pbt_rows[c]).tolist() for c in ("step", "member", "parent"))):
             copies.setdefault(int(step), []).append((int(child), int(parent)))
+    evaluations: dict[int, list] = {}
+    for (member, step), value in per_eval.items():
+        evaluations.setdefault(int(step), []).append((int(member), float(value)))
     best: dict[int, float] = {}
-    for step in sorted({s for _, s in per_eval} | set(copies)):
-        for (member, at), value in per_eval.items():
-            if at == step:
-                best[member] = max(best.get(member, -np.inf), float(value))
+    for step in sorted(evaluations.keys() | copies.keys()):
+        for member, value in evaluations.get(step, ()):
+            best[member] = max(best.get(member, -np.inf), value)
         before = dict(best)
         for child, parent in copies.get(step, ()):
             best[child] = before.get(parent, -np.inf)

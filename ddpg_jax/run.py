@@ -76,8 +76,10 @@ class _ExitStatus:
         os._exit = guarded
 
     def _exit(self, code) -> NoReturn:
-        if os.getpid() != self.pid or self.status is not None:
-            self.real(code if os.getpid() != self.pid else self.status)
+        if os.getpid() != self.pid:  # a forked child's own exit
+            self.real(code)
+        if self.status is not None:  # at shutdown: the run's status stands
+            self.real(self.status)
         if threading.current_thread() is not threading.main_thread():
             print(f"warning: a thread called os._exit({code}) during the run; ignored (the run's exit status is its own)",
                   file=sys.stderr, flush=True)

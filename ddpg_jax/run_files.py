@@ -12,6 +12,13 @@ from pathlib import Path
 CONFIG_FILE = "config.json"  # the run's spec: written first, read by --resume
 CHECKPOINT_FILE = "checkpoint.npz"  # while the run is unfinished: its position
 SUMMARY_FILE = "summary.csv"  # the summary table: written with the results (ddpg_jax.outputs.table_csv's name for it)
+GYMNASIUM_EVAL_FILE = "gymnasium_eval{suffix}.csv"  # ddpg_jax.evaluate's rows, per --actor (actor_suffix)
+GYMNASIUM_SUMMARY_FILE = "gymnasium_summary{suffix}.md"  # and its summary
+
+
+def actor_suffix(actor: str) -> str:
+    """The suffix of ddpg_jax.evaluate's files for ``--actor`` (none for the final actor)."""
+    return "" if actor == "final" else f"_{actor}"
 
 
 def run_status(run_dir) -> str:

@@ -612,9 +612,7 @@ def mj_step_scalars_rolled(chain: PlanarChain, qpos: Sequence, qvel: Sequence, c
     Pallas' Triton kernels take no constant arrays). The code a compiler sees is a quarter
     of the straight-line program's, which is what a Triton compile's time follows.
     """
-    h = chain.timestep
-
-    dtype = jnp.result_type(*qpos, *qvel)
+    h, dtype = chain.timestep, jnp.result_type(*qpos, *qvel)
 
     def pick(k, values):  # values[k] for a traced k, as a chain of selects
         out = jnp.asarray(values[-1], dtype)

@@ -147,7 +147,7 @@ def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]
     why_not_kernel = planar_chain.kernel_unavailable_reason(device)
     probed = why_not_kernel is None and chain is not None
     if probed:
-        why_not_kernel = planar_chain.kernel_probe_failure(chain, frame_skip)
+        why_not_kernel = planar_chain.kernel_probe_failure(chain, frame_skip, device)
     why_not_warp = warp_unavailable_reason()
     if why_not_kernel is None:
         choice = ("kernel", "the one-kernel closed form " + ("compiled and matched the XLA program" if probed else "can run here"))

@@ -36,11 +36,10 @@ from pathlib import Path
 from typing import Callable
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository, for a run from anywhere
-from ddpg_jax.run_files import run_status  # noqa: E402  (light: no JAX in this process)
+from ddpg_jax.run_files import GYMNASIUM_SUMMARY_FILE, actor_suffix, run_status  # noqa: E402  (light: no JAX in this process)
 
 HERE = Path(__file__).parent
 GRACE_S = 60.0  # past --time-limit, how long a run may take to finish its chunk before SIGINT
-EVALUATED = {"final": "gymnasium_summary.md", "best": "gymnasium_summary_best.md"}  # what ddpg_jax.evaluate --actor writes
 
 # name -> (config file, extra command-line arguments)
 EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
@@ -174,7 +173,7 @@ def main(argv=None) -> int:
 
     def evaluate(name: str) -> None:
         actors = ["final", "best"] if args.evaluate_best else ["final"]
-        todo = [a for a in actors if not (args.out / name / EVALUATED[a]).is_file()]
+        todo = [a for a in actors if not (args.out / name / GYMNASIUM_SUMMARY_FILE.format(suffix=actor_suffix(a))).is_file()]
         if todo:
             log = open(args.out / f"{name}.eval.log", "w")
             cmds = [[sys.executable, "-m", "ddpg_jax.evaluate", str(args.out / name), "--episodes", str(args.episodes),
