@@ -651,3 +651,25 @@ def test_train_fitness_is_the_mean_return_of_the_training_episodes_that_ended_in
     old = PBT(interval=200, explore=EXPLORE).to_json()
     del old["fitness"]  # a config.json or checkpoint written before the field existed
     assert PBT.from_json(old).fitness == "eval"
+
+
+def test_pbt_with_train_fitness_ranks_by_the_training_episodes_not_the_evaluations(run_population_of, run_trainer):
+    """Member i's evaluation says i, its training episodes in the window say -i: ``fitness="train"`` replaces the two
+    with the best evaluations (6, 7) by copies of the two best trained (0, 1), and pbt.csv's fitness is -i."""
+    from ddpg_jax.hooks import SliceView
+    from ddpg_jax.records import Records, tables
+
+    population, size = run_population_of, run_population_of.size
+    hook = hparam_changes.HyperparameterChanges(RUN, population, PBT(interval=100, fitness="train",
+                                                                     explore={"ou_theta": Perturb(0.05, 1.0)}), None)
+    view, records = SliceView(0, np.arange(size), size, population), Records(tables(run_trainer.algorithm.metrics, hook.tables))
+    hparams = hook.start_slice(view, population.hparams, records, None)
+    state = run_trainer.init(member_keys(population.seeds), hparams)
+    records.add("evaluations", {"member": np.arange(size), "step": np.full(size, 100), "eval_episode": np.zeros(size),
+                                "return": np.arange(float(size)), "length": np.ones(size), "terminated": np.zeros(size, bool)})
+    records.add("episodes", {"member": np.arange(size), "env": np.zeros(size), "step": np.full(size, 50),
+                             "return": -np.arange(float(size)), "length": np.full(size, 50), "terminated": np.zeros(size, bool)})
+    hook.between_chunks(view, 100, state, hparams, records, set())
+    rows = records.table("pbt")
+    assert sorted(rows["member"].tolist()) == [6, 7] and set(rows["parent"].tolist()) <= {0, 1}
+    np.testing.assert_array_equal(rows["fitness"], -rows["member"].astype(float))
