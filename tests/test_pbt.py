@@ -637,6 +637,7 @@ def test_a_copys_best_evaluation_is_its_parents_not_the_maximum_of_its_id():
     assert best_eval_returns(per_eval, None) == {0: 30.0, 1: 50.0, 2: 60.0}
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # a member with no episode there: -inf, not a numpy warning
 def test_train_fitness_is_the_mean_return_of_the_training_episodes_that_ended_in_the_window():
     """``PBT(fitness="train")``: episodes that ended in (since, step] count, earlier or later ones do not; a member with
     none there, or diverged, ranks last (-inf). And it needs no in-JAX evaluation."""
