@@ -5,11 +5,19 @@ commit 960dcd5, the last before the checkpoint layout changed): DDPG with PBT on
 after 3 of 6 chunks (a PBT copy done, the live hyperparameters kept), DDPG on Pendulum in two
 slices, stopped in the second (the first slice's final params kept), and TD3 on Pendulum after
 1 of 3 chunks. ``expected/`` holds the tables of the same runs left uninterrupted, written by
-that version. The config files beside them made them.
+that version on the same machine. ``make.sh`` and the config files beside them made them.
+
+XLA's CPU programs depend on the processor they compile for (vector widths, instruction set), and a
+few thousand training steps turn a last-bit difference into visibly different returns. So the tables
+are compared to the last digit only where this machine computes as the one that wrote them did:
+``arithmetic.txt`` holds a digest of a small program of the operations these runs use, computed
+there, with that machine's jax and processor. Elsewhere the test asks for what does not depend on rounding: the run finishes, with the
+same tables, columns and rows of (member, step).
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.metadata
 import json
 import shutil
@@ -31,6 +39,41 @@ def _written_with(run: Path) -> dict:
     return json.loads((run / "config.json").read_text())["environment"]["packages"]
 
 
+def arithmetic_digest() -> str:
+    """A digest of what this machine's XLA computes for the operations of these runs, in float32.
+
+    Matmuls over a batch, relu and tanh, sin/cos/exp/log, sums and means, and Adam's square root:
+    two machines with the same digest and the same jax give these runs the same numbers.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(0)
+    x, w1, w2 = (jnp.asarray(rng.standard_normal(shape), jnp.float32) for shape in [(32, 3), (3, 16), (16, 16)])
+
+    @jax.jit
+    def program(x, w1, w2):
+        h = jnp.tanh(jax.nn.relu(x @ w1) @ w2)
+        loss = lambda w: jnp.mean((jnp.tanh(jax.nn.relu(x @ w1) @ w) - jnp.sin(x[:, :1]) * jnp.cos(3.0 * x[:, 1:2])) ** 2)
+        g = jax.grad(loss)(w2)
+        step = g / (jnp.sqrt(g * g * 1e-3) + 1e-8)
+        return jnp.concatenate([h.ravel(), step.ravel(), jnp.exp(-h).ravel(), jnp.log1p(h * h).ravel(), jnp.sum(h, 0)])
+
+    out = np.asarray(program(x, w1, w2))
+    return f"{hashlib.sha256(out.tobytes()).hexdigest()[:16]} jax {jax.__version__} on {_processor()}"
+
+
+def _processor() -> str:
+    """The processor's model and vector instruction sets (what XLA's CPU code is compiled for)."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "unknown"
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "unknown")
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    return f"{model} ({' '.join(sorted(f for f in set(flags) if f.startswith(('avx', 'fma', 'sse', 'amx'))))})"
+
+
 @pytest.mark.parametrize("name", RUNS)
 def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrupted_results(name, tmp_path):
     run = tmp_path / name
@@ -40,6 +83,7 @@ def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrup
     assert done.returncode == 0, done.stderr[-3000:]
     expected_dir = DATA / name / "expected"
     same_jax = _written_with(DATA / name)["jax"] == importlib.metadata.version("jax")
+    same_arithmetic = same_jax and arithmetic_digest() == (DATA / "arithmetic.txt").read_text().strip()
     for table in sorted(p.name for p in expected_dir.iterdir()):
         got, expected = pd.read_csv(run / table, dtype=str), pd.read_csv(expected_dir / table, dtype=str)
         added = [c for c in got.columns if c not in expected.columns]  # sweepable fields added since: every member at its default
@@ -48,10 +92,11 @@ def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrup
             assert (got[name].astype(np.float32) == np.float32(getattr(Config(), name))).all(), (table, name)
         got = got[list(expected.columns)]
         assert len(got) == len(expected) or table == "episodes.csv", table  # another jax may end episodes elsewhere
-        if same_jax:  # the same program of the same jax: the same numbers to the last digit written
+        numbers = got[[c for c in got.columns if c not in ("terminated",)]].astype(np.float64)
+        assert np.isfinite(numbers.to_numpy()).all(), table
+        if same_arithmetic:  # the same program computed the same way: the same numbers to the last digit written
             pd.testing.assert_frame_equal(got, expected, obj=table)
-        else:
-            numbers = got[[c for c in got.columns if c not in ("terminated",)]].astype(np.float64)
-            assert np.isfinite(numbers.to_numpy()).all(), table
+        elif same_jax and table != "episodes.csv":  # what no rounding decides: who was recorded when
+            pd.testing.assert_frame_equal(got[["member", "step"]], expected[["member", "step"]], obj=table)
     assert not (run / "checkpoint.npz").exists()  # finished: params/ written, the checkpoint gone
     assert (run / "params").is_dir()
