@@ -1,6 +1,6 @@
 """The files that say where a run directory's run is, and :func:`run_status`: light, no JAX import.
 
-``experiments/run_all.py`` and ``benchmarks/gpu_session.sh`` ask :func:`run_status` from a
+``experiments/run_all.py`` (and through it ``benchmarks/gpu_session.py``) asks :func:`run_status` from a
 process that must not start a JAX backend (it would take device memory from the runs it
 launches), so this module imports nothing of the package.
 """
@@ -27,8 +27,8 @@ def run_status(run_dir) -> str:
     ``done``: its results are written (``summary.csv``) and its checkpoint is gone, the last
     thing a finished run does; ``interrupted``: it has a ``config.json`` and is not done
     (``--resume`` continues it, or writes the results that a run killed while writing them
-    left unwritten); ``new``: neither. The command line, ``experiments/run_all.py`` and
-    ``benchmarks/gpu_session.sh`` all ask this."""
+    left unwritten); ``new``: neither. The command line and ``experiments/run_all.py`` (the GPU
+    runner's training goes through it) both ask this."""
     run_dir = Path(run_dir)
     if (run_dir / SUMMARY_FILE).is_file() and not (run_dir / CHECKPOINT_FILE).exists():
         return "done"

@@ -61,6 +61,11 @@ EXPERIMENTS: dict[str, tuple[str, list[str]]] = {
     **{f"{arm}_{base}": (file, [*extra, "--base-seed", str(base), "--checkpoint-every", "2"])
        for base in (0, 1000) for arm, file, extra in [("pbt_swimmer_best", "pbt_swimmer_best.py", []),
                                                        ("swimmer_best_16", "swimmer_best.py", ["--seeds", "16"])]},
+    "swimmer_best_32": ("swimmer_best.py", ["--seeds", "32", "--checkpoint-every", "2"]),
+    # Fig. 10's theta x sigma grid against PBT on the Swimmer, at three base seeds
+    **{f"pbt_swimmer_{arm}_{base}": (file, [*extra, "--base-seed", str(base)])
+       for base in (0, 100, 200) for arm, file, extra in [("grid", "fig10_swimmer_theta_sigma.py", ["--seeds", "3"]),
+                                                          ("pbt", "pbt_swimmer.py", [])]},
 }
 
 # figure name -> (runs, labels, title)

@@ -386,6 +386,7 @@ def test_a_replayed_schedule_changes_the_hyperparameters_at_its_steps(plain_run,
     assert not np.array_equal(ev["return"][~early], plain["return"][~early])
 
 
+@pytest.mark.slow
 def test_a_copy_trains_at_its_new_learning_rate_not_its_parents(run_population_of, run_trainer):
     """actor_lr explored x100 at a copy: over the next chunk the child's actor moves several times as far as its
     parent's (Adam's steps grow with the rate: about 10 times here), not about as far, as it would at the parent's rate

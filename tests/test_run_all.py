@@ -131,7 +131,7 @@ def test_unknown_experiment_is_refused(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_chain_of_time_limited_calls_gives_the_unbroken_runs_tables(tmp_path, monkeypatch):
-    """What a GPU session chains across its commands (benchmarks/gpu_session.sh report_chain): each call of run_all
+    """What a GPU session chains across its commands (benchmarks/gpu_session.py's training parts): each call of run_all
     stops its runs at a time limit, with a checkpoint, and the next call resumes them; the tables are the unbroken run's."""
     (tmp_path / "tiny.py").write_text(TINY)
     monkeypatch.setattr(run_all, "EXPERIMENTS", {"a": (str(tmp_path / "tiny.py"), [])})

@@ -43,6 +43,7 @@ def test_chunk_shapes_and_episode_log():
     assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
 
 
+@pytest.mark.slow
 def test_divergence_is_found_per_member_from_losses_and_final_parameters():
     """``ChunkMetrics.nonfinite``: the first iteration with a non-finite loss, or the chunk's last for bad parameters."""
     cfg = TINY.replace(learning_starts=600)  # chunk 0 (iterations 0-499) does not learn: its NaN losses are placeholders
@@ -78,6 +79,7 @@ def test_ddpg_divergence_is_seen_in_the_actor_loss_alone():
     assert np.isfinite(np.asarray(m1.losses.critic_loss)[0])
 
 
+@pytest.mark.slow
 def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     """TD3 (one update per step, policy_delay 2): the actor loss between two actor updates is a NaN placeholder.
 
@@ -120,6 +122,7 @@ def test_truncation_stores_the_true_final_observation():
     assert not np.allclose(data.next_obs[99], data.obs[100])
 
 
+@pytest.mark.slow
 def test_member_k_equals_member_k_alone():
     """A member's run depends only on its seed and hyperparameters, not on its neighbours."""
     cfg = TINY.replace(total_steps=600, eval_every=300)
@@ -140,6 +143,7 @@ def test_member_k_equals_member_k_alone():
     assert not np.allclose(w[0], w[k])
 
 
+@pytest.mark.slow
 def test_train_in_one_program_equals_chunk_loop():
     cfg = TINY.replace(total_steps=400, eval_every=200)
     trainer = make_train(cfg)
@@ -153,7 +157,7 @@ def test_train_in_one_program_equals_chunk_loop():
     )
 
 
-@pytest.mark.parametrize("noise", ["gaussian", "epsilon", "coloured", "none"])
+@pytest.mark.parametrize("noise", ["none"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("gaussian", "epsilon", "coloured")])
 def test_every_noise_kind_runs_a_training_chunk(noise):
     cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300)
     _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=2))
@@ -175,7 +179,7 @@ def _lag1(x):
     return float(np.mean(x[:-1] * x[1:]) / np.mean(x * x))
 
 
-@pytest.mark.parametrize("noise", ["ou", "gaussian", "epsilon", "coloured", "none"])
+@pytest.mark.parametrize("noise", ["ou"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("gaussian", "epsilon", "coloured", "none")])
 def test_the_trainer_acts_with_its_noise_process(noise):
     """Stored actions minus the (untrained) actor's: the process's own statistics, and resets at episode ends."""
     cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300, learning_starts=10_000, max_episode_steps=100,
@@ -234,7 +238,7 @@ def _td3_step_probe(config, spaces):
     return alg._replace(update=update, metrics=StepProbe, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
 
 
-@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [(1, 64, 1), (2, 63, 3), (3, 0, 2)])
+@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [pytest.param(1, 64, 1, marks=pytest.mark.slow), pytest.param(2, 63, 3, marks=pytest.mark.slow), (3, 0, 2)])
 def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_envs, learning_starts, updates_per_step):
     """``update``'s unbatched step: the updates every member has taken before this one, whatever learning_starts' offset."""
     monkeypatch.setitem(algorithms.ALGORITHMS, "td3-step-probe", _td3_step_probe)
@@ -349,6 +353,7 @@ def test_best_actor_is_the_actor_of_the_best_evaluation():
         jax.tree.map(lambda a, b: np.testing.assert_array_equal(a[p], b), kept, want)
 
 
+@pytest.mark.slow
 def test_best_actor_is_kept_when_an_evaluation_only_ties_the_best():
     """The same first chunk twice (it is a function of the state): the second time with the best return so far set to
     what its evaluation gives (member 0: a tie, which keeps the earlier actor) or just below it (member 1: the new actor)."""
@@ -372,6 +377,7 @@ def test_best_actor_is_kept_when_an_evaluation_only_ties_the_best():
     np.testing.assert_array_equal(np.asarray(again.members.best_eval_return), value)
 
 
+@pytest.mark.slow
 def test_a_truncated_episode_starts_its_return_afresh():
     """50-step episodes, ended by the time limit only (MountainCar's car never gets up the hill in 50 steps): a chunk of
     100 steps ends at a truncation, which leaves every running return and length at 0."""
