@@ -13,10 +13,10 @@ TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_si
 
 @pytest.mark.parametrize("config", [
     TINY,
-    TINY.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000),  # Table I's sizes
+    pytest.param(TINY.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),  # Table I's sizes
     pytest.param(TINY.replace(num_envs=4, total_steps=4000, eval_every=2000, hidden_sizes=(64, 64), batch_size=256,
                               buffer_size=20_000, eval_episodes=5, updates_per_step=2), marks=pytest.mark.slow),
-    TINY.replace(algorithm="td3"),  # twin critics: their params, Adam states, gradients and activations
+    pytest.param(TINY.replace(algorithm="td3"), marks=pytest.mark.slow),  # twin critics: their params, Adam states, gradients and activations
     pytest.param(TINY.replace(algorithm="td3", hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),
     # the networks, not the buffer, dominate: an update's gradients and optimiser state are most of the need
     pytest.param(TINY.replace(hidden_sizes=(1024, 1024), batch_size=32, buffer_size=256), marks=pytest.mark.slow),

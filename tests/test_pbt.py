@@ -602,6 +602,7 @@ def test_a_bad_pbt_block_in_a_config_file_is_one_error_line(tmp_path):
 
 
 # --------------------------------------------------------------------------- tied fields
+@pytest.mark.slow
 def test_a_tied_field_follows_its_leader_through_every_exploit_step(run_trainer):
     """``tied = {"ou_min_sigma": "ou_max_sigma"}`` (a constant OU sigma) with PBT exploring ou_max_sigma: every member's
     ou_min_sigma equals its ou_max_sigma at every step, and PBT did move them."""

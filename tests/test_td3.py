@@ -145,6 +145,7 @@ def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_populat
     assert np.all(np.asarray(a.actor_opt.count) == 2) and np.all(np.asarray(a.updates) == 4)
 
 
+@pytest.mark.slow
 def test_td3_trains_a_chunk():
     """Every noise process and environment reaches the update through the trainer as for DDPG (tests/test_train.py)."""
     cfg = Config(algorithm="td3", total_steps=300, eval_every=300, hidden_sizes=(8, 8), batch_size=16,

@@ -106,6 +106,7 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     assert np.isfinite(np.asarray(m1.losses.actor_loss)[0])  # the chunk's mean skips the placeholders
 
 
+@pytest.mark.slow
 def test_truncation_stores_the_true_final_observation():
     cfg = TINY.replace(total_steps=200, eval_every=200, max_episode_steps=100, learning_starts=10_000)
     trainer = make_train(cfg)
@@ -205,6 +206,7 @@ def test_the_trainer_acts_with_its_noise_process(noise):
         np.testing.assert_allclose(np.asarray(n.ou[0, 0]), 0.0)  # reset to mu at the episode end
 
 
+@pytest.mark.slow
 def test_updates_per_step_and_learning_starts_count_the_updates():
     """2 envs, 150 vectorised steps, learning_starts 100: the first update comes at the step that
     stores transitions 99 and 100 (step 49, counting from 0), so steps 49..149 update, 3 times each."""
@@ -238,7 +240,7 @@ def _td3_step_probe(config, spaces):
     return alg._replace(update=update, metrics=StepProbe, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
 
 
-@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [pytest.param(1, 64, 1, marks=pytest.mark.slow), pytest.param(2, 63, 3, marks=pytest.mark.slow), (3, 0, 2)])
+@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [pytest.param(1, 64, 1, marks=pytest.mark.slow), pytest.param(2, 63, 3, marks=pytest.mark.slow), pytest.param(3, 0, 2, marks=pytest.mark.slow)])
 def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_envs, learning_starts, updates_per_step):
     """``update``'s unbatched step: the updates every member has taken before this one, whatever learning_starts' offset."""
     monkeypatch.setitem(algorithms.ALGORITHMS, "td3-step-probe", _td3_step_probe)
@@ -282,6 +284,7 @@ def test_the_policy_takes_over_when_random_warmup_ends():
     assert np.all(np.abs(stored[:120] - policy[:120]) > 1e-4)  # before it, random ones
 
 
+@pytest.mark.slow
 def test_random_warmup_actions_are_uniform():
     cfg = TINY.replace(total_steps=300, eval_every=300, random_steps=300, learning_starts=10_000, noise="none")
     state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
