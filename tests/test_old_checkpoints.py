@@ -32,7 +32,8 @@ import pytest
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
 
 DATA = Path(__file__).parent / "data" / "checkpoints_960dcd5"
-RUNS = [pytest.param("ddpg_pbt", marks=pytest.mark.slow), "ddpg", pytest.param("td3", marks=pytest.mark.slow)]  # the quick tier resumes one
+pytestmark = pytest.mark.slow  # three full runs in subprocesses; the quick tier resumes today's checkpoints (test_checkpoint.py)
+RUNS = ["ddpg_pbt", "ddpg", "td3"]
 
 
 def _written_with(run: Path) -> dict:

@@ -34,7 +34,7 @@ def test_every_experiment_loads_with_its_arguments(name):
     file, extra = run_all.EXPERIMENTS[name]
     args = cli.build_parser().parse_args([str(ROOT / "experiments" / file), *extra])  # the CLI's own parsing
     spec = config_file.apply_overrides(config_file.load_config_file(args.config_file), config_file.parse_assignments(args.assignments), args.seeds)
-    assert spec.seeds >= 8 and spec.population().size >= spec.seeds
+    assert spec.population().size >= max(8, spec.seeds)  # full size: no run of a handful of members by mistake
 
 
 def test_interrupted_runs_are_resumed(tmp_path, monkeypatch):

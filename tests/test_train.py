@@ -266,6 +266,7 @@ def _explore_at_the_upper_bound(config, spaces):
     return alg._replace(explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state))
 
 
+@pytest.mark.slow
 def test_the_trainer_acts_with_the_algorithms_explore_hook(monkeypatch):
     monkeypatch.setitem(algorithms.ALGORITHMS, "ddpg-upper-bound", _explore_at_the_upper_bound)
     cfg = TINY.replace(algorithm="ddpg-upper-bound", total_steps=200, eval_every=200, random_steps=50, learning_starts=100)
@@ -275,6 +276,7 @@ def test_the_trainer_acts_with_the_algorithms_explore_hook(monkeypatch):
     assert float(state.members.noise.steps[0, 0]) == 0  # the noise process was never sampled
 
 
+@pytest.mark.slow
 def test_the_policy_takes_over_when_random_warmup_ends():
     cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
     trainer = make_train(cfg)
