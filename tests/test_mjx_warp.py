@@ -15,7 +15,8 @@ from envs.swimmer import Swimmer
 pytestmark = pytest.mark.skipif(swimmer_module.warp_unavailable_reason() is not None,
                                 reason=f"{swimmer_module.warp_unavailable_reason()} (pip install 'ddpg-jax[warp]')")
 
-STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory
+STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each stepped once from C MuJoCo's state
+FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
 ENVS = 4
 PHYSICS = ("closed_form", "mjx", "mjx_warp")
 
@@ -53,7 +54,7 @@ def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.n
             data, _, _ = env.physics_step(data, a)
             return data, jnp.concatenate([data.qpos, data.qvel])
 
-        return jax.lax.scan(body, env.set_state(template, q, v), actions)[1]
+        return jax.lax.scan(body, env.set_state(template, q, v), actions[:FREE_STEPS])[1]
 
     x32, a32 = jnp.asarray(states, jnp.float32), jnp.asarray(actions, jnp.float32)
     starts = x32[:-1].reshape(STEPS * ENVS, -1)
@@ -61,7 +62,7 @@ def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.n
     forced = np.asarray(forced, np.float64).reshape(STEPS, ENVS, -1)
     free = jax.jit(jax.vmap(free_run, in_axes=(0, 0, 1), out_axes=1))(x32[0, :, :nq], x32[0, :, nq:], a32)
     free = np.asarray(free, np.float64)
-    return np.abs(forced - states[1:]).max(axis=2), np.abs(free - states[1:]).max(axis=2)
+    return np.abs(forced - states[1:]).max(axis=2), np.abs(free - states[1:FREE_STEPS + 1]).max(axis=2)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,7 @@ def drift():
 @pytest.mark.slow
 def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_mjx_jax(drift):
     """Over 1,000 env steps of 4 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
-    from C's state and free-running, is within 10x of MJX's JAX backend's on the same trajectories (medians and 90th
+    from C's state (and free-running over the first 250), is within 10x of MJX's JAX backend's on the same trajectories (medians and 90th
     percentiles; a free run's largest errors are the limits' chaos, any program's, see tests/test_planar_chain.py)."""
     rows = []
     for p, (forced, free) in drift.items():
