@@ -90,6 +90,7 @@ def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_mjx_jax(drift):
     assert warp[0] < 1e-4  # float32 round-off, not another model
 
 
+@pytest.mark.slow  # MuJoCo Warp compiles its CPU kernels on first use: tens of seconds
 def test_mjx_warp_steps_the_same_env_inside_vmap_and_scan():
     """What the trainer does with an env: scan(vmap(step)) with gymnax's auto-reset, float32, finite."""
     with jax.enable_x64(False):

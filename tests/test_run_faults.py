@@ -112,6 +112,7 @@ def test_a_full_disk_while_the_final_files_are_written_leaves_no_empty_file_and_
     assert (moved / outputs.SUMMARY_MARKDOWN).stat().st_size > 0 and not (moved / CHECKPOINT_FILE).exists()
 
 
+@pytest.mark.slow
 def test_a_garbage_checkpoint_is_named_as_such_not_as_pickled_data(tmp_path, capsys):
     config = _config(tmp_path, buffer_size=1_000)
     run = tmp_path / "run"
