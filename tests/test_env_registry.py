@@ -116,6 +116,7 @@ def test_unregistered_names_are_refused_with_the_known_ones():
         envs.register(envs.REGISTRY["Swimmer-v5"])
 
 
+@pytest.mark.slow
 def test_a_registered_toy_environment_trains_evaluates_and_renders(point_registered, tmp_path, capsys):
     (tmp_path / "cfg.py").write_text(CONFIG)
     out = tmp_path / "run"

@@ -241,7 +241,8 @@ def test_evaluate_leaves_diverged_members_out_as_the_summary_does(run_dir, tmp_p
     assert "every member asked for (1) diverged in training" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("corrupt", ["_METADATA", pytest.param("manifest.ocdbt", marks=pytest.mark.slow), pytest.param("d", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("corrupt", ["_METADATA", "manifest.ocdbt", "d"])
 def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt):
     """In a new process, as a user runs it: one error line, no orbax or asyncio noise as the process ends."""
     import shutil

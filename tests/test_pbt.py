@@ -62,6 +62,7 @@ def test_fitness_is_the_mean_of_the_last_evaluations_and_minus_inf_when_diverged
     np.testing.assert_array_equal(fitness(returns, 1, np.zeros(3, bool)), [3.0, 6.0, 9.0])
 
 
+@pytest.mark.slow
 def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     trainer = make_train(CONFIG)
     population = make_population(CONFIG, seeds=4)

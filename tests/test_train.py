@@ -240,7 +240,8 @@ def _td3_step_probe(config, spaces):
     return alg._replace(update=update, metrics=StepProbe, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
 
 
-@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [pytest.param(1, 64, 1, marks=pytest.mark.slow), pytest.param(2, 63, 3, marks=pytest.mark.slow), pytest.param(3, 0, 2, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [(1, 64, 1), (2, 63, 3), (3, 0, 2)])
 def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_envs, learning_starts, updates_per_step):
     """``update``'s unbatched step: the updates every member has taken before this one, whatever learning_starts' offset."""
     monkeypatch.setitem(algorithms.ALGORITHMS, "td3-step-probe", _td3_step_probe)
@@ -336,6 +337,7 @@ def test_pendulum_improves_clearly():
     assert last.mean() > first + 400, (first, last)
 
 
+@pytest.mark.slow
 def test_best_actor_is_the_actor_of_the_best_evaluation():
     """Each member keeps the actor of its best mean evaluation (the earliest of equal ones)."""
     cfg = TINY.replace(total_steps=2_000, eval_every=400)
