@@ -171,6 +171,13 @@ def log_path(out: Path, name: str) -> Path:
 _LOG_NAMES = threading.Lock()  # two steps of one name side by side still get two files
 
 
+def _stop_group(pid: int) -> None:
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:  # it ended as the timeout came
+        pass
+
+
 def run_step(step: Step, out: Path) -> int:
     """Run one step to its end or its timeout; its output to the terminal and to its own log. Returns its exit status
     (124 past the timeout, as ``timeout(1)``)."""
@@ -183,7 +190,7 @@ def run_step(step: Step, out: Path) -> int:
     with open(path, "a") as log:
         proc = subprocess.Popen(["bash", "-c", step.command], cwd=ROOT, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True, start_new_session=True)
-        timer = threading.Timer(step.timeout_s, lambda: os.killpg(proc.pid, signal.SIGKILL))
+        timer = threading.Timer(step.timeout_s, _stop_group, (proc.pid,))
         timer.start()
         for line in proc.stdout:
             if not line.startswith(QUIET):
