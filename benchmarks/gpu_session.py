@@ -148,8 +148,8 @@ def parts(s: Settings) -> dict[str, tuple[str, list]]:
         "pbt_swimmer": ("Fig. 10's grid against PBT on the Swimmer, 3 base seeds a side",
                         [experiments("pbt_swimmer", pbt_swimmer, s, parallel=6, evaluate_best=False)]),
         "notebooks": ("notebooks 02 and 03 at full size, executed and copied to $OUT (carry .whl_nb)", [notebooks(s)]),
-        "report": ("the report's Swimmer figures at full size and swimmer_best over 32 seeds, evaluated on Gymnasium",
-                   [experiments("report", ["swimmer_best_32", *figures], s, parallel=5)]),
+        "report": ("the report's Swimmer figures (Fig. 10-12) at full size, evaluated on Gymnasium",
+                   [experiments("report", figures, s, parallel=4, evaluate_best=False)]),
         "warp_part": ("one piece of warp-lang's wheel (three calls, then warp_physics and warp_trainer)", warp_part(s)),
         "warp_physics": ("MuJoCo Warp beside the kernel and the XLA closed form, physics alone",
                          [Step("warp_physics", 300, f"{PY} benchmarks/swimmer_physics.py --batches 1,4096 --unroll kernel,false "
