@@ -65,14 +65,18 @@ def arithmetic_digest() -> str:
 
 
 def _processor() -> str:
-    """The processor's model and vector instruction sets (what XLA's CPU code is compiled for)."""
+    """The processor's model (name, family and number: its generation) and vector instruction sets: what XLA's CPU
+    code is compiled for."""
     try:
         info = Path("/proc/cpuinfo").read_text()
     except OSError:
         return "unknown"
-    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "unknown")
-    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
-    return f"{model} ({' '.join(sorted(f for f in set(flags) if f.startswith(('avx', 'fma', 'sse', 'amx'))))})"
+    fields = {}
+    for line in info.splitlines():
+        key, _, value = line.partition(":")
+        fields.setdefault(key.strip(), value.strip())  # the first processor's
+    isa = " ".join(sorted(f for f in set(fields.get("flags", "").split()) if f.startswith(("avx", "fma", "sse", "amx"))))
+    return f"{fields.get('model name', 'unknown')}, family {fields.get('cpu family', '?')} model {fields.get('model', '?')} ({isa})"
 
 
 @pytest.mark.parametrize("name", RUNS)
