@@ -17,6 +17,7 @@ same tables, columns and rows of (member, step).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -40,6 +41,7 @@ def _written_with(run: Path) -> dict:
     return json.loads((run / "config.json").read_text())["environment"]["packages"]
 
 
+@functools.cache
 def arithmetic_digest() -> str:
     """A digest of what this machine's XLA computes for the operations of these runs, in float32.
 

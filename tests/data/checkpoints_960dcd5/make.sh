@@ -14,6 +14,7 @@ for spec in "ddpg 3" "ddpg_pbt 2" "td3 0"; do
     run "$out/$name.py" --out "$out/$name"
     for _ in $(seq "$resumes"); do run --resume "$out/$name"; done
     python -m ddpg_jax.run "$out/$name.py" --out "$out/uninterrupted_$name" --quiet
+    rm -f "$out/$name/.lock"  # the writer's lock file: it names a process of that machine
     mkdir -p "$out/$name/expected"
     for table in episodes eval losses hyperparameters pbt; do
         [ -f "$out/uninterrupted_$name/$table.csv" ] && cp "$out/uninterrupted_$name/$table.csv" "$out/$name/expected/"
