@@ -208,6 +208,12 @@ def run_step(step: Step, out: Path) -> int:
     return code
 
 
+def each_step(steps: list):
+    """The steps of a part one by one, those side by side included."""
+    for step in steps:
+        yield from step.steps if isinstance(step, Together) else [step]
+
+
 def run_part(steps: list, out: Path) -> list[int]:
     codes = []
     for step in steps:
@@ -219,16 +225,17 @@ def run_part(steps: list, out: Path) -> list[int]:
     return codes
 
 
-def describe_device(out: Path) -> None:
-    """The card, its driver and the versions in play, to ``$OUT/device.txt`` (appended)."""
+def record_device(out: Path) -> None:
+    """The card, its driver and the versions in play (benchmarks/_common.py's, as every benchmark prints them), to
+    ``$OUT/device.txt`` (appended)."""
     lines = []
     if shutil.which("nvidia-smi"):
         smi = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,driver_version,clocks.sm,utilization.gpu",
                               "--format=csv,noheader"], capture_output=True, text=True)
         lines.append(smi.stdout.strip())
-    code = ("import jax, flax, optax, mujoco; d = jax.devices()[0]; print('jax', jax.__version__, jax.devices(), 'flax', flax.__version__, "
-            "'optax', optax.__version__, 'mujoco', mujoco.__version__, 'compute capability', getattr(d, 'compute_capability', '-'))")
-    versions = subprocess.run([PY, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    code = ("import jax, _common; d = jax.devices()[0]; "
+            "print(_common.describe_device(), _common.versions(), 'compute capability', getattr(d, 'compute_capability', '-'))")
+    versions = subprocess.run([PY, "-c", code], capture_output=True, text=True, cwd=ROOT / "benchmarks")
     lines.append(versions.stdout.strip() or f"versions unknown: {versions.stderr.strip()[-300:]}")
     text = "\n".join(line for line in lines if line)
     print(text, flush=True)
@@ -267,12 +274,11 @@ def main(argv=None) -> int:
         plan = [(p, every[p][1]) for p in (args.parts or every)]
     if args.dry_run:
         for name, steps in plan:
-            for step in steps:
-                for st in step.steps if isinstance(step, Together) else [step]:
-                    print(f"{name}: [{st.name}, {st.timeout_s:g}s] {st.command}")
+            for step in each_step(steps):
+                print(f"{name}: [{step.name}, {step.timeout_s:g}s] {step.command}")
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
-    describe_device(args.out)
+    record_device(args.out)
     codes = [code for _, steps in plan for code in run_part(steps, args.out)]
     return 0 if all(c == 0 for c in codes) else 1
 

@@ -50,15 +50,14 @@ def test_an_unknown_part_is_refused_before_anything_runs(tmp_path, capsys):
 
 
 def test_ad_hoc_commands_are_one_step_each(tmp_path, monkeypatch):
-    monkeypatch.setattr(gpu_session, "describe_device", lambda out: None)
+    monkeypatch.setattr(gpu_session, "record_device", lambda out: None)
     assert gpu_session.main(["--out", str(tmp_path), "--", "echo one", "exit 5"]) == 1
     assert (tmp_path / "cmd1.txt").read_text().startswith("one") and "exit 5" in (tmp_path / "cmd2.txt").read_text()
 
 
 def _steps(every):
-    for _, (_, steps) in every.items():
-        for step in steps:
-            yield from step.steps if isinstance(step, gpu_session.Together) else [step]
+    for _, steps in every.values():
+        yield from gpu_session.each_step(steps)
 
 
 def test_every_parts_commands_name_scripts_flags_and_experiments_that_exist(tmp_path):
