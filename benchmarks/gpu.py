@@ -34,7 +34,26 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+# The rejax parts run rejax in a subprocess of its own. Importing gymnax (through envs) starts this process's
+# GPU client, which by default reserves 75% of the card's memory and leaves rejax too little: out of memory at
+# 256 agents on an 80 GB card. In those parts this process takes memory as it needs it instead.
+REJAX_PARTS = ("rejax", "td3")
+
+
+def _part_asked(argv: list[str]) -> str | None:
+    """``--part``'s value in ``argv``, read before argparse runs (and before jax starts)."""
+    for i, arg in enumerate(argv):
+        if arg.startswith("--part="):
+            return arg.split("=", 1)[1]
+        if arg == "--part" and i + 1 < len(argv):
+            return argv[i + 1]
+    return None
+
+
+if __name__ == "__main__" and _part_asked(sys.argv[1:]) in REJAX_PARTS:
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+import jax  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import header, print_table  # noqa: E402
@@ -197,14 +216,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     pops = [int(x) for x in args.populations.split(",")]
     if args.part == "rejax":
-        # Leave the GPU to the rejax subprocess: touching jax here would preallocate 75%
-        # of the card's memory in this process (seen: rejax out of memory at 1024 agents).
+        # Nothing here touches the GPU before rejax's subprocess has measured (REJAX_PARTS, above).
         rows = rejax_rows(pops, args.chunk_steps * 2, args.rejax_site, args.rejax_hidden)
         print_table(rows)
         if args.json:
             Path(args.json).write_text(json.dumps(rows, indent=1))
         return
-    if args.part == "td3":  # runs rejax's subprocess before anything here touches the GPU, header() included
+    if args.part == "td3":  # rejax's subprocess first, then ours (REJAX_PARTS, above)
         rows = td3_rows(pops, args.chunk_steps, args.rejax_site, args.rejax_hidden)
     header(f"benchmarks/gpu.py --part {args.part}")
     if args.part == "td3":
