@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -82,6 +83,24 @@ def one_process(tmp_path_factory) -> Path:
     return root / "run"
 
 
+@pytest.fixture(scope="module")
+def stopped_after_one_chunk(tmp_path_factory) -> Path:
+    """The same run in two processes, both stopped by ``--time-limit`` after the first chunk (a copy for each test)."""
+    root = tmp_path_factory.mktemp("stopped")
+    (root / "cfg.py").write_text(CONFIG)
+    out = root / "two"
+    stopped = _finish(_start(root, [root / "cfg.py", "--out", out, "--quiet", "--time-limit", "1e-6"], processes=2))
+    assert [rc for rc, _, _ in stopped] == [130, 130], [err[-2000:] for _, _, err in stopped]
+    assert "--resume" in stopped[0][2]
+    return out
+
+
+def _copy_of(run_dir: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "two"
+    shutil.copytree(run_dir, out)
+    return out
+
+
 @pytest.mark.slow
 def test_two_processes_equal_one_process_with_pbt_and_only_process_0_writes(tmp_path, one_process):
     (tmp_path / "cfg.py").write_text(CONFIG)
@@ -99,14 +118,11 @@ def test_two_processes_equal_one_process_with_pbt_and_only_process_0_writes(tmp_
 
 
 @pytest.mark.slow
-def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equal_an_uninterrupted_run(tmp_path, one_process):
-    (tmp_path / "cfg.py").write_text(CONFIG)
-    out = tmp_path / "two"
-    stopped = _finish(_start(tmp_path, [tmp_path / "cfg.py", "--out", out, "--quiet", "--time-limit", "1e-6"], processes=2))
-    assert [rc for rc, _, _ in stopped] == [130, 130], [err[-2000:] for _, _, err in stopped]
+def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equal_an_uninterrupted_run(
+        tmp_path, one_process, stopped_after_one_chunk):
+    out = _copy_of(stopped_after_one_chunk, tmp_path)
     meta = _checkpoint_meta(out)
     assert meta["chunks_done"] == 1  # both stopped after the first chunk: process 0's checkpoint is of that chunk
-    assert "--resume" in stopped[0][2]
 
     # Resumed by two processes; process 1 killed with SIGKILL once a later chunk is checkpointed.
     resumed = _start(tmp_path, ["--resume", out, "--quiet"], processes=2)
@@ -126,12 +142,9 @@ def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equa
 
 
 @pytest.mark.slow
-def test_a_run_of_two_processes_resumes_in_one_process(tmp_path, one_process):
+def test_a_run_of_two_processes_resumes_in_one_process(tmp_path, one_process, stopped_after_one_chunk):
     """Checkpoints hold only real members, so two processes' run can go on in one process with the same devices."""
-    (tmp_path / "cfg.py").write_text(CONFIG)
-    out = tmp_path / "two"
-    stopped = _finish(_start(tmp_path, [tmp_path / "cfg.py", "--out", out, "--quiet", "--time-limit", "1e-6"], processes=2))
-    assert [rc for rc, _, _ in stopped] == [130, 130]
+    out = _copy_of(stopped_after_one_chunk, tmp_path)
     done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", "--resume", str(out), "--quiet"], env=_env(2),
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]

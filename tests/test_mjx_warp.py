@@ -18,6 +18,7 @@ pytestmark = pytest.mark.skipif(swimmer_module.warp_unavailable_reason() is not 
 STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each stepped once from C MuJoCo's state
 FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
 ENVS = 4
+assert STEPS * ENVS % FREE_STEPS == 0  # each free step carries an equal slice of the teacher-forced ones
 PHYSICS = ("closed_form", "mjx", "mjx_warp")
 
 
@@ -41,27 +42,33 @@ def _reference(model: mujoco.MjModel, seed: int):
 
 def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per env step and env, max |x32 - x64| over qpos and qvel: one env step from C MuJoCo's state (teacher-forced,
-    every step of every trajectory in one batch), and free-running from the same first state (one scan)."""
-    nq = env.mj_model.nq
-    template = env.reset_data(jax.random.key(0))
+    every step of every trajectory), and free-running from the same first state over ``FREE_STEPS`` steps.
 
-    def from_state(q, v, a):
+    One compiled program per physics steps both: each of its ``FREE_STEPS`` calls advances the free-running envs
+    one step and the next slice of the teacher-forced states (an MJX step compiles for tens of seconds on a CPU,
+    once per shape). The env's state is (qpos, qvel): each step starts from ``set_state``."""
+    nq = env.mj_model.nq
+    template = jax.jit(env.reset_data)(jax.random.key(0))  # MJX's forward step by step, unjitted, takes ~20 s
+
+    @jax.jit
+    @jax.vmap
+    def step(q, v, a):
         data, _, _ = env.physics_step(env.set_state(template, q, v), a)
         return jnp.concatenate([data.qpos, data.qvel])
 
-    def free_run(q, v, actions):
-        def body(data, a):
-            data, _, _ = env.physics_step(data, a)
-            return data, jnp.concatenate([data.qpos, data.qvel])
-
-        return jax.lax.scan(body, env.set_state(template, q, v), actions[:FREE_STEPS])[1]
-
-    x32, a32 = jnp.asarray(states, jnp.float32), jnp.asarray(actions, jnp.float32)
-    starts = x32[:-1].reshape(STEPS * ENVS, -1)
-    forced = jax.jit(jax.vmap(from_state))(starts[:, :nq], starts[:, nq:], a32.reshape(STEPS * ENVS, -1))
-    forced = np.asarray(forced, np.float64).reshape(STEPS, ENVS, -1)
-    free = jax.jit(jax.vmap(free_run, in_axes=(0, 0, 1), out_axes=1))(x32[0, :, :nq], x32[0, :, nq:], a32)
-    free = np.asarray(free, np.float64)
+    x32, a32 = np.asarray(states, np.float32), np.asarray(actions, np.float32)
+    starts, forced_actions = x32[:-1].reshape(STEPS * ENVS, -1), a32.reshape(STEPS * ENVS, -1)
+    per_call = STEPS * ENVS // FREE_STEPS
+    free_x, forced, free = x32[0], [], []
+    for t in range(FREE_STEPS):
+        block = slice(t * per_call, (t + 1) * per_call)
+        x = np.concatenate([free_x, starts[block]])
+        out = np.asarray(step(x[:, :nq], x[:, nq:], np.concatenate([a32[t], forced_actions[block]])))
+        free_x = out[:ENVS]
+        free.append(free_x)
+        forced.append(out[ENVS:])
+    forced = np.concatenate(forced).astype(np.float64).reshape(STEPS, ENVS, -1)
+    free = np.stack(free).astype(np.float64)
     return np.abs(forced - states[1:]).max(axis=2), np.abs(free - states[1:FREE_STEPS + 1]).max(axis=2)
 
 
