@@ -7,8 +7,7 @@
 
 Compiled programs are kept on disk in one place for every test module and for every
 command-line process a test starts (``JAX_COMPILATION_CACHE_DIR`` is exported to them), so
-each program compiles once per machine, not once per module or process. Tests that share a
-module-scoped fixture run on one worker (``_module_fixture_group``).
+each program compiles once per machine, not once per module or process.
 """
 
 from __future__ import annotations
@@ -28,12 +27,8 @@ def pytest_addoption(parser):
 
 
 def pytest_configure(config):
-    # The command-line processes the tests start read the same settings from the environment. Every program is
-    # kept, not only those that compile for over a second (JAX's default): a process compiles dozens of small ones.
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(XLA_CACHE)
-    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(XLA_CACHE)  # the command-line processes the tests start
     jax.config.update("jax_compilation_cache_dir", str(XLA_CACHE))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 
 
 def pytest_collection_modifyitems(config, items):
