@@ -17,7 +17,6 @@ import tempfile
 from pathlib import Path
 
 import jax
-import pytest
 
 XLA_CACHE = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR") or Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache")
 
@@ -32,10 +31,6 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(config, items):
-    for item in items:
-        group = _module_fixture_group(item)
-        if group is not None:
-            item.add_marker(pytest.mark.xdist_group(group))
     if config.getoption("--all") or config.getoption("markexpr"):
         return
     slow = [item for item in items if item.get_closest_marker("slow")]
@@ -43,19 +38,3 @@ def pytest_collection_modifyitems(config, items):
         config.hook.pytest_deselected(items=slow)
         items[:] = [item for item in items if not item.get_closest_marker("slow")]
 
-
-def _module_fixture_group(item) -> str | None:
-    """The module of a test that uses a fixture its module computes once (scope "module"), else None.
-
-    Under ``--dist loadgroup`` (pyproject.toml's addopts) the tests of one group run on one worker,
-    so such a fixture (a trained run, a compiled program) is computed once, not once per worker."""
-    info = getattr(item, "_fixtureinfo", None)
-    module = getattr(item, "module", None)
-    if info is None or module is None:
-        return None
-    module_id = item.nodeid.split("::")[0]
-    for name in item.fixturenames:
-        for fixturedef in info.name2fixturedefs.get(name, ()):
-            if fixturedef.scope == "module" and fixturedef.baseid == module_id:
-                return module_id
-    return None
