@@ -48,7 +48,7 @@ def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.n
     one step and the next slice of the teacher-forced states (an MJX step compiles for tens of seconds on a CPU,
     once per shape). The env's state is (qpos, qvel): each step starts from ``set_state``."""
     nq = env.mj_model.nq
-    template = jax.jit(env.reset_data)(jax.random.key(0))  # MJX's forward step by step, unjitted, takes ~20 s
+    template = jax.jit(env.reset_data)(jax.random.key(0))  # unjitted, MJX runs its forward pass op by op
 
     @jax.jit
     @jax.vmap
