@@ -6,7 +6,7 @@
 #
 # .whl/ (brax, mujoco, mujoco-mjx, gymnax, gymnasium, trimesh, ml-collections, jaxopt, glfw, pyopengl,
 # farama-notifications) and .whl_nb/ (nbclient, ipykernel and their needs, for the notebooks) go into /tmp/site;
-# .whl_rejax/ (rejax, gymnax 0.0.9, distrax, tfp-nightly, dm-tree, gast, decorator) into /tmp/rejax_site, used only
+# .whl_rejax/ (rejax, gymnax 0.0.9, distrax, tfp-nightly, dm-tree, gast, decorator, cloudpickle) into /tmp/rejax_site, used only
 # by rejax_td3.py. A later call on the warm machine keeps what the first installed. benchmarks/RESULTS.md, "Wheels",
 # says how to download them.
 set -uo pipefail
