@@ -40,17 +40,20 @@ from pathlib import Path
 REJAX_PARTS = ("rejax", "td3")
 
 
-def _part_asked(argv: list[str]) -> str | None:
-    """``--part``'s value in ``argv``, read before argparse runs (and before jax starts)."""
-    for i, arg in enumerate(argv):
-        if arg.startswith("--part="):
-            return arg.split("=", 1)[1]
-        if arg == "--part" and i + 1 < len(argv):
-            return argv[i + 1]
-    return None
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--part", choices=["mountaincar", "swimmer", "swimmer_vs_mountaincar", "physics", "rejax", "scaling", "td3"],
+                        required=True)
+    parser.add_argument("--populations", default="1,16,128,1024,4096")
+    parser.add_argument("--chunk-steps", type=int, default=1000)
+    parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx, mjx_warp)")
+    parser.add_argument("--rejax-site", default="/tmp/rejax_site")
+    parser.add_argument("--rejax-hidden", default="64,256")
+    parser.add_argument("--json", help="also write the rows to this file")
+    return parser
 
 
-if __name__ == "__main__" and _part_asked(sys.argv[1:]) in REJAX_PARTS:
+if __name__ == "__main__" and build_parser().parse_args().part in REJAX_PARTS:  # read before jax starts
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax  # noqa: E402
@@ -204,16 +207,7 @@ def td3_rows(populations, chunk_steps: int, site: str, hidden: str):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--part", choices=["mountaincar", "swimmer", "swimmer_vs_mountaincar", "physics", "rejax", "scaling", "td3"],
-                        required=True)
-    parser.add_argument("--populations", default="1,16,128,1024,4096")
-    parser.add_argument("--chunk-steps", type=int, default=1000)
-    parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx, mjx_warp)")
-    parser.add_argument("--rejax-site", default="/tmp/rejax_site")
-    parser.add_argument("--rejax-hidden", default="64,256")
-    parser.add_argument("--json", help="also write the rows to this file")
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     pops = [int(x) for x in args.populations.split(",")]
     if args.part == "rejax":
         # Nothing here touches the GPU before rejax's subprocess has measured (REJAX_PARTS, above).
