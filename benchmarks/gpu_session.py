@@ -137,6 +137,10 @@ def parts(s: Settings) -> dict[str, tuple[str, list]]:
                           "--mjx-batches= --gymnasium-steps 20000"),
                      Step("kernels", 90, f"{PY} benchmarks/op_profile.py --program physics --physics kernel --population 1 "
                           "--steps 200 --executions 2")]),
+        "profile_trainer": ("the trainer at population 1, MountainCar beside the Swimmer: every kernel of an iteration",
+                            [Step(f"profile_trainer_{tag}", 90, f"{PY} benchmarks/op_profile.py --program trainer --env {env} "
+                                  f"--population 1 --steps 500 --executions 3 --top 80 --json {_q(s.out / f'profile_trainer_{tag}.json')}")
+                             for tag, env in (("mountaincar", "MountainCarContinuous-v0"), ("swimmer", "Swimmer-v5"))]),
         "profile": ("the update at populations 1 and 1024: where its time goes",
                     [Step(f"profile_update_{p}", 60, f"{PY} benchmarks/op_profile.py --program update --population {p} "
                           f"--steps {200 if p == 1 else 100} --executions 2") for p in (1, 1024)]),

@@ -140,6 +140,7 @@ def main(argv=None):
                         help="physics program only (kernel: the closed form as one Pallas kernel per env step)")
     parser.add_argument("--unroll", choices=["auto", "true", "false"], default="auto", help="physics program, closed_form only")
     parser.add_argument("--trace-dir", help="keep the trace here (default: a temporary directory)")
+    parser.add_argument("--top", type=int, default=15, help="rows of the top-kernels table")
     parser.add_argument("--json", help="also write the tables to this file")
     args = parser.parse_args(argv)
     env = "Swimmer-v5" if args.program == "physics" else args.env
@@ -159,7 +160,7 @@ def main(argv=None):
         for _ in range(args.executions):
             run()
         wall = time.perf_counter() - t
-    overview, kinds, tops = summarise(read_device_events(trace_dir), args.executions, args.steps, wall)
+    overview, kinds, tops = summarise(read_device_events(trace_dir), args.executions, args.steps, wall, args.top)
     print_table([overview])
     print_table(kinds)
     print_table(tops)
