@@ -33,7 +33,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from unittest import mock
 
 # The rejax parts run rejax in a subprocess of its own. Importing gymnax (through envs) starts this process's
 # GPU client, which by default reserves 75% of the card's memory and leaves rejax too little: out of memory at
@@ -65,9 +64,7 @@ from env_throughput import jax_env_rate  # noqa: E402
 from train_throughput import chunk_timer, trainer_rate, update_ceiling, update_ceiling_program  # noqa: E402
 
 import envs  # noqa: E402
-from ddpg_jax import Config, networks  # noqa: E402
-
-AS_DOT = "Swimmer, actions as a matmul"  # networks.dot_as_sum's row against the layer before it
+from ddpg_jax import Config  # noqa: E402
 
 
 def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fields):
@@ -94,9 +91,8 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
 def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto"):
     """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
 
-    The four programs (the Swimmer's twice: the second with its actor's output layer as a plain matmul, not
-    :func:`ddpg_jax.networks.dot_as_sum`) are built and warmed up first, then timed in turns (``rounds`` times
-    each, medians kept), so that a machine whose load drifts shifts them all alike.
+    The three programs are built and warmed up first, then timed in turns (``rounds``
+    times each, medians kept), so that a machine whose load drifts shifts all three alike.
     """
     rows = []
     for p in populations:
@@ -106,8 +102,6 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, 
             config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0,
                             physics=physics if env_name == swimmer else "auto")
             timers[env_name], compile_s[env_name] = chunk_timer(config, p)
-        with mock.patch.object(networks, "FEW_OUTPUTS", 1):  # the actor's two outputs as a plain matmul (traced here)
-            timers[AS_DOT], _ = chunk_timer(config, p)
         env, params = envs.make(swimmer, physics=physics)
         run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
                                      steps=min(chunk_steps, 500))
@@ -122,10 +116,9 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, 
             jax.block_until_ready(run(next(keys)))
             times["ceiling"].append(time.perf_counter() - t)
         median = {name: sorted(ts)[len(ts) // 2] for name, ts in times.items()}
-        mc, sw, sw_dot = (p * chunk_steps / median[n] for n in timers)
+        mc, sw = (p * chunk_steps / median[n] for n in timers)
         ceiling = p * min(chunk_steps, 500) / median["ceiling"]
         row = {"population": p, "MountainCar agent-steps/s": mc, "Swimmer agent-steps/s": sw, "Swimmer / MountainCar": sw / mc,
-               AS_DOT: sw_dot, "that / MountainCar": sw_dot / mc,
                "Swimmer update ceiling": ceiling, "Swimmer / ceiling": sw / ceiling,
                "compile s (MountainCar, Swimmer)": f"{compile_s['MountainCarContinuous-v0']:.1f}, {compile_s[swimmer]:.1f}"}
         rows.append(row)

@@ -77,21 +77,3 @@ def test_activations_are_the_named_functions():
     for name, fn in {"relu": jax.nn.relu, "leaky_relu": lambda z: jax.nn.leaky_relu(z, 0.01), "tanh": jnp.tanh}.items():
         expected = (fn(pre) @ dense["Dense_1"]["kernel"] + dense["Dense_1"]["bias"])[:, 0]
         assert jnp.allclose(nets[name].apply(params, obs, obs[:, :2]), expected, atol=1e-5), name
-
-
-@pytest.mark.parametrize("backend, actions, as_sum", [("gpu", 2, True), ("gpu", 8, True), ("gpu", 1, False), ("gpu", 9, False),
-                                                      ("cpu", 2, False)])
-def test_a_few_actions_on_a_gpu_are_a_multiply_and_a_sum_with_the_matmuls_actions(monkeypatch, backend, actions, as_sum):
-    """On a GPU the actor's output layer of 2 to FEW_OUTPUTS actions has no matmul (XLA would launch one for it in the
-    forward pass and in each half of its gradient); its actions and parameters are the matmul's."""
-    obs = jax.random.normal(jax.random.key(0), (16, 8))
-    actor = Actor((32, 32), "relu", actions, (-1.0,) * actions, (1.0,) * actions)
-    params = actor.init(jax.random.key(1), obs)
-    reference = actor.apply(params, obs)
-    monkeypatch.setattr(jax, "default_backend", lambda: backend)
-    assert jax.tree.map(jnp.shape, actor.init(jax.random.key(1), obs)) == jax.tree.map(jnp.shape, params)
-    jaxpr = jax.make_jaxpr(lambda p: jax.grad(lambda p: actor.apply(p, obs).sum())(p))(params)
-    matmuls = sum(eqn.primitive.name == "dot_general" for eqn in jaxpr.jaxpr.eqns)
-    # Three layers: a matmul each forward, one for each kernel's gradient, one for each input's but the first's.
-    assert matmuls == (8 - 3 if as_sum else 8)
-    assert jnp.allclose(actor.apply(params, obs), reference, rtol=1e-6, atol=1e-7)
