@@ -125,7 +125,7 @@ def parts(s: Settings) -> dict[str, tuple[str, list]]:
         "pbt_pairs": ("#39: PBT from swimmer_best's recipe against its no-PBT twin at two base seeds, 16 members each",
                       [experiments("pairs", swimmer_pairs, s, parallel=4)]),
         "trainer": ("the trainer on the Swimmer (the kernel) beside MountainCar at populations 1, 1024 and 4096",
-                    [trainer("trainer", "kernel", "1,1024,4096", 300, s)]),
+                    [trainer("trainer", "kernel", "1,1024,4096", 420, s)]),
         "pbt": ("what PBT costs: agent-steps/s with PBT every chunk against the same population without it",
                 [pbt_overhead(1024, 6000, 1000, 1, 280), pbt_overhead(16, 20_000, 2000, 3, 120)]),
         "kernel": ("the one-kernel step: compile time beside the XLA program, parity with C MuJoCo, envs per program",
