@@ -49,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx, mjx_warp)")
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
     parser.add_argument("--rejax-hidden", default="64,256")
+    parser.add_argument("--buffer-size", type=int, default=50_000,
+                        help="swimmer_vs_mountaincar: each agent's replay capacity (a smaller one fits more agents on a card; "
+                        "a step costs the same)")
     parser.add_argument("--json", help="also write the rows to this file")
     return parser
 
@@ -88,7 +91,7 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
     return rows
 
 
-def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto"):
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto", buffer_size: int = 50_000):
     """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
 
     The three programs are built and warmed up first, then timed in turns (``rounds``
@@ -100,7 +103,7 @@ def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, 
         swimmer = "Swimmer-v5"
         for env_name in ("MountainCarContinuous-v0", swimmer):
             config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0,
-                            physics=physics if env_name == swimmer else "auto")
+                            physics=physics if env_name == swimmer else "auto", buffer_size=buffer_size)
             timers[env_name], compile_s[env_name] = chunk_timer(config, p)
         env, params = envs.make(swimmer, physics=physics)
         run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
@@ -226,7 +229,7 @@ def main(argv=None):
     elif args.part == "swimmer":
         rows = ours_rows("Swimmer-v5", pops, args.chunk_steps, physics=True)
     elif args.part == "swimmer_vs_mountaincar":
-        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps, physics=args.swimmer_physics)
+        rows = swimmer_vs_mountaincar_rows(pops, args.chunk_steps, physics=args.swimmer_physics, buffer_size=args.buffer_size)
         print(f"# Swimmer: {envs.describe_physics(envs.make('Swimmer-v5', physics=args.swimmer_physics)[0])}")
     elif args.part == "physics":
         rows = physics_rows(pops, args.chunk_steps)
