@@ -11,7 +11,7 @@ dimensions are the trainer's ``spaces``:
   noise and environment states, best actor), donated to each chunk;
 * the chunk's **temporaries**: its outputs stacked over the chunk's iterations (episode
   log, the algorithm's metrics), one update's gradients of the ``trained`` networks and
-  their optimisers' new states (measured: Adam's are two moments per parameter), from
+  their optimisers' new states (Adam's: two moments per parameter), from
   which each parameter's step is computed in place, a minibatch's activations forward and
   backward through the networks an update applies (three passes of the widest trained
   network, counted from its flax ``Dense`` kernels: DDPG's critic, or TD3's two critics

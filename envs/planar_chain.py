@@ -333,7 +333,8 @@ def _ldl(matrix: Sequence[Sequence]):
 
     Eliminating from the last dof to the first, as MuJoCo's ``mj_factorM`` does for a
     tree, keeps the leaves' small entries away from the root's large ones (the total mass
-    on x and y): measured, a third less float32 error in ``qacc`` than the other order.
+    on x and y), for less float32 error in ``qacc`` than the other order (benchmarks/RESULTS.md,
+    "What the tests' tolerances rest on").
     """
     return _ldl_forward([row[::-1] for row in matrix[::-1]])
 
@@ -773,7 +774,7 @@ def step_kernel(chain: PlanarChain, qpos: jax.Array, qvel: jax.Array, ctrl: jax.
     power of two; default ``KERNEL_BLOCK``) and ``num_warps`` (default: one warp per 32
     envs of a block, at most 4) tune the grid. ``unroll=True`` makes the kernel the
     straight-line program (every step and stage traced: 16 copies of the dynamics at a
-    frame skip of 4, which Triton compiled for minutes on an H100); by default it loops over
+    frame skip of 4, whose Triton compile is far longer: benchmarks/RESULTS.md); by default it loops over
     steps and stages (:func:`mj_step_scalars_rolled`), one copy.
     """
 

@@ -25,8 +25,8 @@ def test_the_estimate_covers_what_the_compiled_chunk_needs(config):
     """XLA's memory analysis of the compiled chunk (arguments + outputs - donated + temporaries), per member of 4.
 
     The estimate must not be below it (a plan from it would run out of memory), nor far above
-    (it would slice populations that fit): measured 1.08, 1.36 and 1.14 times on the CPU for DDPG,
-    1.30 and 1.55 for TD3, whose state comes from its own init (twin critics and their Adam state).
+    (it would slice populations that fit): at most 1.6 times it. TD3's state comes from its own init (twin critics and
+    their Adam state).
     """
     trainer = make_train(config)
     estimate = memory.member_estimate(trainer)

@@ -45,8 +45,8 @@ def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.n
     every step of every trajectory), and free-running from the same first state over ``FREE_STEPS`` steps.
 
     One compiled program per physics steps both: each of its ``FREE_STEPS`` calls advances the free-running envs
-    one step and the next slice of the teacher-forced states (an MJX step compiles for tens of seconds on a CPU,
-    once per shape). The env's state is (qpos, qvel): each step starts from ``set_state``."""
+    one step and the next slice of the teacher-forced states (an MJX step's compile is the longest part, once per
+    shape). The env's state is (qpos, qvel): each step starts from ``set_state``."""
     nq = env.mj_model.nq
     template = jax.jit(env.reset_data)(jax.random.key(0))  # unjitted, MJX runs its forward pass op by op
 

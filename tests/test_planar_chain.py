@@ -264,8 +264,7 @@ def sensitivity(qpos, qvel, actions, reference, rng) -> float:
 def test_free_running_episodes_stay_with_mujoco(ours_free_run):
     """Eight 1000-step episodes run free from Gymnasium resets: each stays within 1e-9 of
     C MuJoCo, or within 10x of how far C MuJoCo itself strays after a 1e-14 nudge where
-    the episode's limit contacts make that larger (measured: at most 1.4x, and 1e-11 to
-    6e-11 on the episodes C MuJoCo holds to 1e-10)."""
+    the episode's limit contacts make that larger."""
     g = gymnasium.make("Swimmer-v5")
     strict = 0
     for seed in range(8):
@@ -508,8 +507,8 @@ def test_kernel_lowers_to_one_triton_kernel_for_a_gpu(monkeypatch):
 @pytest.mark.slow
 def test_the_kernel_holds_one_copy_of_the_dynamics(monkeypatch):
     """The kernel loops over the frame skip and the RK4 stages: lowered for CUDA its module is a fraction of the
-    straight-line kernel's (16 copies of the dynamics at a frame skip of 4), whose Triton compile took minutes on an
-    H100 where this one's takes about a second on an H200 (benchmarks/RESULTS.md)."""
+    straight-line kernel's (16 copies of the dynamics at a frame skip of 4), whose Triton compile is far longer
+    (benchmarks/RESULTS.md)."""
     export = pytest.importorskip("jax.export")
     monkeypatch.setattr(planar_chain, "_backend", lambda: "gpu")
     chain = planar_chain.chain_from_model(MODEL)

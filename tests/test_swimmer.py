@@ -9,11 +9,10 @@ Gymnasium's own environment side by side with the MJX environment and compare
 states, observations and rewards; the float32 tests measure how far the default
 precision drifts from them.
 
-Compilation dominates the cost: on a 2-core CPU one MJX env step (4 RK4 steps,
-each 4 ``forward`` passes) takes ~15-30 s to compile and ~2-4 ms to run, and an
-eager (un-jitted) ``mjx.forward`` alone takes ~30 s (every op compiles on its
-own). So no test calls MJX eagerly, and all of them share three compiled
-programs, held by module-scoped fixtures:
+Compilation dominates the cost: one MJX env step (4 RK4 steps, each 4 ``forward``
+passes) takes far longer to compile than to run, and an eager (un-jitted)
+``mjx.forward`` compiles every op on its own. So no test calls MJX eagerly, and all
+of them share three compiled programs, held by module-scoped fixtures:
 
 * ``brax64`` -- ``SwimmerBrax``'s jitted ``reset`` and a jitted ``lax.scan`` of
   ``CHUNK`` ``step``s, in float64: all the float64 parity tests run through it
@@ -56,12 +55,11 @@ LIMIT = np.deg2rad(100.0)  # motor1_rot / motor2_rot range in swimmer.xml
 # float64 parity tolerance, relative and absolute (assert_allclose: |a-b| <= ATOL + RTOL*|b|).
 # MJX and C MuJoCo evaluate the same formulas in a different order (XLA fusion, vmapped
 # per-body loops, a different but converged Newton solve), so they differ by float64
-# round-off: measured <= 1e-14 per env step (3e-14 over 20 steps from the random states
-# below) and <= 2e-12 over the 200-step trajectories (slow growth, mostly at joint-limit
-# hits; the fluid damps the rest). 1e-9 leaves a margin of ~500x over 200 steps for other
-# BLAS/XLA builds while staying six orders below what any modelling difference does to
-# one env step (test_tolerance_is_discriminative, measured: no viscosity 1.1e-3, Euler
-# instead of RK4 0.22, no density 2.1, no ctrl clamping 2.0, no joint limits 3.9).
+# round-off, growing slowly over the 200-step trajectories (mostly at joint-limit hits;
+# the fluid damps the rest). 1e-9 leaves a wide margin over that for other BLAS/XLA
+# builds while staying orders of magnitude below what any modelling difference does to
+# one env step (test_tolerance_is_discriminative). The measured sizes of both:
+# benchmarks/RESULTS.md, "What the tests' tolerances rest on".
 RTOL64 = ATOL64 = 1e-9
 
 CHUNK = 20  # env steps per call of the float64 rollout program
@@ -349,7 +347,7 @@ def test_tolerance_is_discriminative():
             cpu_env_step(ref, d_ref, a)
             cpu_env_step(m, d, a)
             diff = max(diff, np.abs(np.concatenate([d.qpos - d_ref.qpos, d.qvel - d_ref.qvel])).max())
-        assert diff > 1e-4, f"{name}: {diff}"  # measured >= 1.1e-3; 1e5 x RTOL64
+        assert diff > 1e-4, f"{name}: {diff}"  # 1e5 x RTOL64
 
 
 def _check_chunk_against_cpu(traj, m, d, actions):
@@ -524,10 +522,10 @@ def test_brax_matches_swimmer(brax64, f32):
         obs, _, reward, terminated, truncated, info = f32.step(keys, f32.states(qpos, qvel), jnp.asarray(actions), f32.params)
     assert not terminated.any() and not truncated.any()
     # One env step from these (fast, limit-violating) states: float32 and float64 differ
-    # by float32 round-off, measured <= 4.1e-6 in obs (|obs| up to ~6) and <= 3.3e-6 in
-    # the reward; the bounds leave >= 10x. A wiring mistake (a wrong slice, sign, weight
-    # or action path) would be off by far more: obs entries are O(0.1-1), the control cost
-    # up to 8e-4.
+    # by float32 round-off (|obs| up to ~6); the bounds leave at least 10x over it
+    # (benchmarks/RESULTS.md, "What the tests' tolerances rest on"). A wiring mistake (a
+    # wrong slice, sign, weight or action path) would be off by far more: obs entries are
+    # O(0.1-1), the control cost up to 8e-4.
     for i, (r_obs, r_reward, r_info) in enumerate(ref):
         np.testing.assert_allclose(obs[i], r_obs, rtol=1e-5, atol=5e-5)
         np.testing.assert_allclose(reward[i], r_reward, rtol=1e-5, atol=5e-5)
@@ -537,23 +535,18 @@ def test_brax_matches_swimmer(brax64, f32):
 
 # float32 trajectories against CPU MuJoCo in float64, from the same initial states with
 # the same actions U[-2, 2]. err = max over the 10 coordinates of |x32 - x64| (qpos and
-# qvel; states reach |x| ~ 7). Measured over 8 batches of 32 trajectories x 200 steps:
+# qvel; states reach |x| ~ 7). The bounds are at least 10x the worst of 8 batches of 32
+# trajectories x 200 steps (benchmarks/RESULTS.md, "What the tests' tolerances rest on"):
+# the max over envs in steps 1-20, the median and 90th percentile over envs at any step,
+# and the max at any step, which only has to stay finite (no blow-up).
 #
-#                                 measured worst batch    bound (>= 10x margin)
-#   max over envs, steps 1-20          1.8e-5                 2e-4
-#   median over envs, any step         2.1e-5                 2e-4
-#   90th percentile, any step          9.9e-4                 1e-2
-#   max over envs, any step            1.2 (one step)         5 (finite: no blow-up)
-#
-# The first steps show float32 round-off (~1e-6 per step, not accumulating: the fluid
-# damps it). Later the error grows by jumps, in a few envs: when a joint reaches its
-# +-100 degree limit, the two runs activate the limit constraint an env step apart, so
-# for one step their joint velocities differ by the whole impulse (~1), and afterwards
-# by what that did to the trajectory. This is the dynamics, not float32 MJX: CPU MuJoCo
-# in float64 perturbed by 2e-6 at t=0 gives the same distribution (median 1.3e-5, 90th
-# percentile 2.6e-4, worst 0.7 at step 200 over 256 trajectories). Hence the bounds:
-# tight on the max early, on robust statistics over the whole 200 steps. (This test's
-# batch, seed 21, measures 9.3e-6, 7.9e-6, 1.6e-4 and 5.9e-2.)
+# The first steps show float32 round-off (not accumulating: the fluid damps it). Later
+# the error grows by jumps, in a few envs: when a joint reaches its +-100 degree limit,
+# the two runs activate the limit constraint an env step apart, so for one step their
+# joint velocities differ by the whole impulse (~1), and afterwards by what that did to
+# the trajectory. This is the dynamics, not float32 MJX: CPU MuJoCo in float64 perturbed
+# at t=0 by float32 round-off gives the same distribution. Hence the bounds: tight on
+# the max early, on robust statistics over the whole 200 steps.
 F32_MAX_FIRST_20 = 2e-4
 F32_MEDIAN = 2e-4
 F32_P90 = 1e-2
@@ -662,13 +655,12 @@ def test_float32_closed_form_no_further_from_mujoco_than_mjx():
     in float64 (solver converged):
 
     * one env step from 1024 states along a C MuJoCo trajectory (limits included): the
-      closed form's error is below MJX's in median and 90th percentile (measured 2.4e-7
-      against 3.7e-7, and 9.1e-7 against 1.3e-6: the closed form eliminates from the
-      leaves, as MuJoCo's own factorisation does, and never subtracts world positions);
+      closed form's error is below MJX's in median and 90th percentile (the closed form
+      eliminates from the leaves, as MuJoCo's own factorisation does, and never subtracts
+      world positions);
     * 32 episodes of 1000 steps run free: float32 round-off, amplified at every joint-limit
       contact, dominates both alike; the closed form's mean log10 error per episode is no
-      worse than MJX's beyond noise (measured +0.04 and +0.06 decades, standard error 0.04,
-      over 128 episodes each of two seeds)."""
+      worse than MJX's beyond noise."""
     m = _converged_model()
     rng = np.random.default_rng(8)
     keys = jax.random.split(jax.random.key(0), B32)
