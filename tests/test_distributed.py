@@ -102,24 +102,11 @@ def _copy_of(run_dir: Path, tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_two_processes_equal_one_process_with_pbt_and_only_process_0_writes(tmp_path, one_process):
-    (tmp_path / "cfg.py").write_text(CONFIG)
-    out = tmp_path / "two"
-    results = _finish(_start(tmp_path, [tmp_path / "cfg.py", "--out", out, "--quiet"], processes=2))
-    assert [rc for rc, _, _ in results] == [0, 0], [err[-2000:] for _, _, err in results]
-    _same_results(out, one_process)
-    assert len(pd.read_csv(out / "pbt.csv")) > 0  # PBT acted, the same on both processes, its copies across them
-    record = json.loads((out / "config.json").read_text())
-    assert len(record["environment"]["devices"]) == 2 and record["environment"]["processes"] == 2
-    assert "results in" not in results[1][1] and "## " not in results[1][1]  # process 1 reports nothing: process 0 does
-    assert "error" not in results[1][2] and "warning" not in results[1][2]
-    assert "results in" in results[0][1]
-    assert not any((tmp_path / "p1").iterdir()) and not any((tmp_path / "p0").iterdir())  # nothing outside the run directory
-
-
-@pytest.mark.slow
-def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equal_an_uninterrupted_run(
+def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equal_one_process_and_only_process_0_writes(
         tmp_path, one_process, stopped_after_one_chunk):
+    """Two processes stopped after their first chunk, resumed, one of them killed with SIGKILL, resumed again: the
+    run equals one process's with two devices, PBT's copies across the processes included. Each of the three
+    launches trains several chunks (an exploit step every other one) and only process 0 writes or reports."""
     out = _copy_of(stopped_after_one_chunk, tmp_path)
     meta = _checkpoint_meta(out)
     assert meta["chunks_done"] == 1  # both stopped after the first chunk: process 0's checkpoint is of that chunk
@@ -139,6 +126,13 @@ def test_time_limit_stops_every_process_at_one_chunk_then_kill_9_and_resume_equa
     finished = _finish(_start(tmp_path, ["--resume", out, "--quiet"], processes=2))
     assert [rc for rc, _, _ in finished] == [0, 0], [err[-2000:] for _, _, err in finished]
     _same_results(out, one_process)
+    assert len(pd.read_csv(out / "pbt.csv")) > 0  # PBT acted, the same on both processes, its copies across them
+    record = json.loads((out / "config.json").read_text())
+    assert len(record["environment"]["devices"]) == 2 and record["environment"]["processes"] == 2
+    assert "results in" not in finished[1][1] and "## " not in finished[1][1]  # process 1 reports nothing: process 0 does
+    assert "error" not in finished[1][2] and "warning" not in finished[1][2]
+    assert "results in" in finished[0][1]
+    assert not any((tmp_path / "p1").iterdir()) and not any((tmp_path / "p0").iterdir())  # nothing outside the run directory
 
 
 @pytest.mark.slow
