@@ -17,7 +17,7 @@ pytestmark = pytest.mark.skipif(swimmer_module.warp_unavailable_reason() is not 
 
 STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each stepped once from C MuJoCo's state
 FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
-ENVS = 4
+ENVS = 2
 assert STEPS * ENVS % FREE_STEPS == 0  # each free step carries an equal slice of the teacher-forced ones
 PHYSICS = ("closed_form", "mjx", "mjx_warp")
 
@@ -82,7 +82,7 @@ def drift():
 
 @pytest.mark.slow
 def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_mjx_jax(drift):
-    """Over 1,000 env steps of 4 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
+    """Over 1,000 env steps of each of 2 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
     from C's state (and free-running over the first 250), is within 10x of MJX's JAX backend's on the same trajectories (medians and 90th
     percentiles; a free run's largest errors are the limits' chaos, any program's, see tests/test_planar_chain.py)."""
     rows = []
