@@ -5,10 +5,6 @@
 * ``python -m pytest -n 2 --all`` runs the whole suite: what CI runs, the README's command.
   (``-m EXPRESSION`` picks tests by marker as usual, and then takes precedence.)
 
-Under xdist (``--dist loadgroup``, set in pyproject.toml) a module that compiles a program
-for tens of seconds and shares it between its tests (MJX's Swimmer step, the two-process
-runs) is one ``xdist_group``, so the program compiles on one worker, not on both.
-
 Compiled programs are kept on disk in one place for every test module and for every
 command-line process a test starts (``JAX_COMPILATION_CACHE_DIR`` is exported to them), so
 each program compiles once per machine, not once per module or process.
@@ -34,16 +30,10 @@ def pytest_configure(config):
     jax.config.update("jax_compilation_cache_dir", str(XLA_CACHE))
 
 
-# Started first: the modules of the longest single tests or the longest shared compiles, so that the quick tests
-# fill in at the end on whichever worker is free (xdist hands tests out in this order).
-FIRST = ("test_mjx_warp.py", "test_distributed.py", "test_swimmer.py", "test_td3.py", "test_sac.py", "test_notebooks.py")
-
-
 def pytest_collection_modifyitems(config, items):
-    if not (config.getoption("--all") or config.getoption("markexpr")):
-        slow = [item for item in items if item.get_closest_marker("slow")]
-        if slow:
-            config.hook.pytest_deselected(items=slow)
-            items[:] = [item for item in items if not item.get_closest_marker("slow")]
-    rank = {name: i for i, name in enumerate(FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(FIRST)))  # stable: each module's own order is kept
+    if config.getoption("--all") or config.getoption("markexpr"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]

@@ -25,7 +25,6 @@ sweep = {"ou_theta": [0.15, 0.3]}
 seeds = 4
 pbt = PBT(interval=1_000, fraction=0.25, fitness_window=1, seed=3, explore={"ou_theta": Perturb(0.05, 1.0), "actor_lr": Perturb(1e-5, 1e-2)})
 """
-pytestmark = pytest.mark.xdist_group("distributed")  # one worker runs the one-process and the stopped runs (tests/conftest.py)
 RESULT_FILES = ("eval.csv", "episodes.csv", "losses.csv", "summary.csv", "pbt.csv", "hyperparameters.csv", "divergence.csv")
 
 

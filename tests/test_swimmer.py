@@ -49,8 +49,6 @@ from mujoco import mjx
 
 from envs.swimmer import DEFAULT_XML, ChainData, EnvParams, EnvState, Swimmer, SwimmerBrax, validate_model
 
-pytestmark = pytest.mark.xdist_group("swimmer")  # one worker compiles the module's MJX programs (tests/conftest.py)
-
 GYM_XML = os.path.join(os.path.dirname(gymnasium.envs.mujoco.__file__), "assets", "swimmer.xml")
 LIMIT = np.deg2rad(100.0)  # motor1_rot / motor2_rot range in swimmer.xml
 
