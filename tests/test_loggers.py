@@ -94,6 +94,7 @@ def _expected_scalars(run_dir) -> dict[tuple[str, int], float]:
     return want
 
 
+@pytest.mark.slow  # a whole logged CLI run (the module fixture)
 def test_tensorboard_event_files_hold_the_records_and_the_config(logged_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
     from tensorboard.plugins.hparams import plugin_data_pb2
@@ -118,6 +119,7 @@ def test_tensorboard_event_files_hold_the_records_and_the_config(logged_run):
     assert '"name": "logged"' in text
 
 
+@pytest.mark.slow  # a whole logged CLI run (the module fixture)
 def test_offline_wandb_run_files_hold_the_records_and_the_config(logged_run):
     (path,) = glob.glob(str(logged_run / "wandb" / "offline-run-*" / "run-*.wandb"))
     (run_record,) = wandb_files.run_records(path)
@@ -133,6 +135,7 @@ def test_offline_wandb_run_files_hold_the_records_and_the_config(logged_run):
     np.testing.assert_allclose([got[k] for k in want], list(want.values()), rtol=1e-5)
 
 
+@pytest.mark.slow  # a whole logged CLI run (the module fixture)
 def test_force_replaces_a_run_that_logged(logged_run, tmp_path, capsys):
     """What --log writes (tensorboard/, wandb/) is part of a run directory: --force replaces such a run."""
     assert {"tensorboard", "wandb"} <= {p.name for p in logged_run.iterdir()}

@@ -295,6 +295,7 @@ def test_random_warmup_actions_are_uniform():
     assert actions.min() < -0.9 and actions.max() > 0.9 and abs(actions.mean()) < 0.15
 
 
+@pytest.mark.slow  # the quick tier's adapter test is test_brax_adapter_reports_termination_and_truncation_apart
 def test_brax_environment_trains_through_the_adapter():
     env, params = envs.make("brax:fast")
     cfg = TINY.replace(total_steps=200, eval_every=100, learning_starts=50)
