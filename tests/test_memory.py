@@ -12,7 +12,7 @@ TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_si
 
 
 @pytest.mark.parametrize("config", [
-    TINY,
+    pytest.param(TINY, marks=pytest.mark.slow),  # the quick tier checks the plan from an estimate (below), not the compile
     pytest.param(TINY.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),  # Table I's sizes
     pytest.param(TINY.replace(num_envs=4, total_steps=4000, eval_every=2000, hidden_sizes=(64, 64), batch_size=256,
                               buffer_size=20_000, eval_episodes=5, updates_per_step=2), marks=pytest.mark.slow),

@@ -12,8 +12,15 @@ import pytest
 from envs import swimmer as swimmer_module
 from envs.swimmer import Swimmer
 
-pytestmark = pytest.mark.skipif(swimmer_module.warp_unavailable_reason() is not None,
-                                reason=f"{swimmer_module.warp_unavailable_reason()} (pip install 'ddpg-jax[warp]')")
+
+@pytest.fixture(scope="module", autouse=True)
+def needs_warp():
+    """Skips the module where MJX's Warp backend cannot be imported; asked when a test runs, not at collection
+    (importing warp takes seconds, and the quick tier runs none of these tests)."""
+    reason = swimmer_module.warp_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"{reason} (pip install 'ddpg-jax[warp]')")
+
 
 STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each stepped once from C MuJoCo's state
 FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
