@@ -49,9 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--swimmer-physics", default="auto", help="swimmer_vs_mountaincar: the Swimmer's physics (auto, closed_form, kernel, mjx, mjx_warp)")
     parser.add_argument("--rejax-site", default="/tmp/rejax_site")
     parser.add_argument("--rejax-hidden", default="64,256")
-    parser.add_argument("--buffer-size", type=int, default=50_000,
-                        help="swimmer_vs_mountaincar: each agent's replay capacity (a smaller one fits more agents on a card; "
-                        "a step costs the same)")
+    parser.add_argument("--buffer-size", type=int,
+                        help="swimmer_vs_mountaincar: each agent's replay capacity, Config's by default (a smaller one fits more "
+                        "agents on a card; a step costs the same)")
     parser.add_argument("--json", help="also write the rows to this file")
     return parser
 
@@ -91,19 +91,20 @@ def ours_rows(env_name: str, populations, chunk_steps: int, physics: bool, **fie
     return rows
 
 
-def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto", buffer_size: int = 50_000):
+def swimmer_vs_mountaincar_rows(populations, chunk_steps: int, rounds: int = 3, physics: str = "auto", buffer_size: int | None = None):
     """Per population: the trainer's agent-steps/s on both envs, and the Swimmer's update ceiling.
 
     The three programs are built and warmed up first, then timed in turns (``rounds``
     times each, medians kept), so that a machine whose load drifts shifts all three alike.
     """
+    sized = {} if buffer_size is None else {"buffer_size": buffer_size}
     rows = []
     for p in populations:
         timers, compile_s = {}, {}
         swimmer = "Swimmer-v5"
         for env_name in ("MountainCarContinuous-v0", swimmer):
             config = Config(env=env_name, total_steps=chunk_steps * 4, eval_every=chunk_steps, eval_episodes=0, learning_starts=0,
-                            physics=physics if env_name == swimmer else "auto", buffer_size=buffer_size)
+                            physics=physics if env_name == swimmer else "auto", **sized)
             timers[env_name], compile_s[env_name] = chunk_timer(config, p)
         env, params = envs.make(swimmer, physics=physics)
         run = update_ceiling_program(config, p, env.observation_space(params).shape[0], env.action_space(params).shape[0],
