@@ -194,7 +194,8 @@ def swimmer():
         new_code_cell(
             '''\
 from ddpg_jax.render import use_gl_backend
-print("MuJoCo rendering through", use_gl_backend() or "nothing: no EGL or OSMesa here, the gait is drawn as a path")
+gl = use_gl_backend()  # before mujoco is imported
+print("MuJoCo rendering through", gl or "nothing: no EGL or OSMesa here, the gait is drawn as a path")
 import tempfile
 from IPython.display import Image, Markdown, display
 from ddpg_jax import Config, make_population, outputs
@@ -234,13 +235,17 @@ from ddpg_jax.render import rollout, swimmer_frames
 best = int(np.argmax(gym["return"].mean(axis=1)))
 trainer = make_train(config)
 states, total = rollout(trainer, jax.tree.map(lambda x: x[best], result.params["actor"]), steps=1000)
-try:
-    frames = swimmer_frames(trainer.env, states[:: max(1, len(states) // 6)][:6])
+frames = None
+if gl:  # no headless OpenGL here: the body's x-y path instead
+    try:
+        frames = swimmer_frames(trainer.env, states[:: max(1, len(states) // 6)][:6])
+    except Exception as e:
+        print(f"MuJoCo rendering failed ({type(e).__name__}: {e}); plotting the path instead")
+if frames:
     fig, axes = plt.subplots(1, len(frames), figsize=(2.5 * len(frames), 2))
     for ax, frame in zip(np.atleast_1d(axes), frames):
         ax.imshow(frame); ax.axis("off")
-except Exception as e:  # no OpenGL here: draw the body's x-y path instead
-    print(f"MuJoCo rendering unavailable ({type(e).__name__}: {e}); plotting the path instead")
+else:
     xy = np.array([np.asarray(s.data.qpos[:2]) for s in states])
     fig, ax = plt.subplots(figsize=(6, 2)); ax.plot(xy[:, 0], xy[:, 1]); ax.set_xlabel("x"); ax.set_ylabel("y")
 fig.suptitle(f"member {best}: in-JAX return {total:.1f}")
