@@ -7,7 +7,8 @@
 
 Compiled programs are kept on disk in one place for every test module and for every
 command-line process a test starts (``JAX_COMPILATION_CACHE_DIR`` is exported to them), so
-each program compiles once per machine, not once per module or process.
+each program compiles once per machine, not once per module or process: every program, not only
+those that take JAX's default second to compile, since many processes compile the same small ones.
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = str(XLA_CACHE)  # the command-line processes the tests start
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     jax.config.update("jax_compilation_cache_dir", str(XLA_CACHE))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def pytest_collection_modifyitems(config, items):

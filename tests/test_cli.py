@@ -420,20 +420,20 @@ def test_claims_are_exclusive_and_default_names_unique(tmp_path):
 def test_runs_launched_together_without_out_get_one_directory_each(tmp_path):
     config = write_config(tmp_path, REWARD_SCALES % "2.0")  # the program of the divergence test below: one compile for both
     env = dict(os.environ)  # conftest's JAX_COMPILATION_CACHE_DIR included
-    taus = ["0.01", "0.02", "0.03"]
+    taus = ["0.01", "0.02"]  # two at once: enough for a shared name to collide
     procs = [subprocess.Popen([sys.executable, "-m", "ddpg_jax.run", str(config), "--set", f"tau={tau}", "--quiet"],
                               cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for tau in taus]
     outputs = [p.communicate(timeout=600) for p in procs]
-    assert [p.returncode for p in procs] == [0, 0, 0], outputs
+    assert [p.returncode for p in procs] == [0, 0], outputs
     printed = [tmp_path / out.strip().splitlines()[-1].removeprefix("results in ") for out, _ in outputs]
-    assert sorted(printed) == sorted((tmp_path / "runs").iterdir()) and len(set(printed)) == 3  # one directory each
+    assert sorted(printed) == sorted((tmp_path / "runs").iterdir()) and len(set(printed)) == 2  # one directory each
     losses = []
     for tau, run_dir in zip(taus, printed):
         record = json.loads((run_dir / "config.json").read_text())
         assert record["config"]["tau"] == float(tau) and f"tau={tau}" in record["command"]
         assert {"summary.csv", "eval.csv", "losses.csv", "params"} <= {p.name for p in run_dir.iterdir()}
         losses.append((run_dir / "losses.csv").read_text())
-    assert len(set(losses)) == 3  # each its own results
+    assert len(set(losses)) == 2  # each its own results
 
 
 def test_bad_resume(tmp_path, capsys):

@@ -1,5 +1,6 @@
 """``physics="mjx_warp"``: the Swimmer on MuJoCo Warp through MJX (its CPU path here), against C MuJoCo in float64,
-beside the closed form and MJX's JAX backend in float32 on the same trajectories."""
+beside the closed form in float32 on the same trajectories (``tests/test_swimmer.py`` puts the closed form beside MJX's
+JAX backend, and C MuJoCo, in float32)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each step
 FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
 ENVS = 2
 assert STEPS * ENVS % FREE_STEPS == 0  # each free step carries an equal slice of the teacher-forced ones
-PHYSICS = ("closed_form", "mjx", "mjx_warp")
+PHYSICS = ("closed_form", "mjx_warp")
 
 
 def _reference(model: mujoco.MjModel, seed: int):
@@ -83,24 +84,26 @@ def _errors(env: Swimmer, states: np.ndarray, actions: np.ndarray) -> tuple[np.n
 def drift():
     with jax.enable_x64(False):
         envs = {p: Swimmer(physics=p) for p in PHYSICS}
-        states, actions = _reference(envs["mjx"].mj_model, seed=3)
+        states, actions = _reference(envs["mjx_warp"].mj_model, seed=3)
         return {p: _errors(envs[p], states, actions) for p in PHYSICS}
 
 
 @pytest.mark.slow
-def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_mjx_jax(drift):
+def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_the_closed_form(drift):
     """Over 1,000 env steps of each of 2 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
-    from C's state (and free-running over the first 250), is within 10x of MJX's JAX backend's on the same trajectories (medians and 90th
-    percentiles; a free run's largest errors are the limits' chaos, any program's, see tests/test_planar_chain.py)."""
+    from C's state (and free-running over the first 250), is within 10x of the float32 closed form's on the same
+    trajectories (medians and 90th percentiles; a free run's largest errors are the limits' chaos, any program's, see
+    tests/test_planar_chain.py). The closed form is no further from C MuJoCo than MJX's JAX backend
+    (tests/test_swimmer.py), so this bound is at least as tight as one against that backend."""
     rows = []
     for p, (forced, free) in drift.items():
         row = (np.median(forced), np.percentile(forced, 90), forced.max(), np.median(free), np.percentile(free, 90))
         rows.append(row)
         print(f"{p:12s} one step: median {row[0]:.2e}  p90 {row[1]:.2e}  max {row[2]:.2e} | free run: median {row[3]:.2e}  p90 {row[4]:.2e}")
         assert np.all(np.isfinite(forced)) and np.all(np.isfinite(free)), p
-    warp, jax_backend = rows[2], rows[1]
+    closed_form, warp = rows
     for statistic in (0, 1, 3, 4):
-        assert warp[statistic] <= 10 * jax_backend[statistic], (statistic, warp, jax_backend)
+        assert warp[statistic] <= 10 * closed_form[statistic], (statistic, warp, closed_form)
     assert warp[0] < 1e-4  # float32 round-off, not another model
 
 

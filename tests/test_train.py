@@ -158,19 +158,15 @@ def test_train_in_one_program_equals_chunk_loop():
     )
 
 
-@pytest.mark.parametrize("noise", ["none"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("gaussian", "epsilon", "coloured")])
-def test_every_noise_kind_runs_a_training_chunk(noise):
-    cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300)
-    _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=2))
-    assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
+def _actor_of_member_0(state):
+    return jax.tree.map(lambda x: np.asarray(x[0]), state.members.agent.actor)  # a host copy: a chunk donates its state
 
 
-def _stored_and_policy_actions(trainer, state, steps: int):
-    """Member 0's first ``steps`` stored actions, and its actor's own actions on the same observations.
+def _stored_and_policy_actions(trainer, actor, state, steps: int):
+    """Member 0's first ``steps`` stored actions (from ``state``), and ``actor``'s own actions on the same observations.
 
-    Only meaningful when no update ran (``learning_starts`` past the run): then that actor is the one that acted.
+    Only meaningful for steps before the first update, with the actor that acted in them.
     """
-    actor = jax.tree.map(lambda x: x[0], state.members.agent.actor)
     data = jax.tree.map(lambda x: np.asarray(x[0, :steps]), state.members.buffer.data)
     return data.action, np.asarray(jax.vmap(trainer.act, in_axes=(None, 0))(actor, data.obs))
 
@@ -182,12 +178,17 @@ def _lag1(x):
 
 @pytest.mark.parametrize("noise", ["ou"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("gaussian", "epsilon", "coloured", "none")])
 def test_the_trainer_acts_with_its_noise_process(noise):
-    """Stored actions minus the (untrained) actor's: the process's own statistics, and resets at episode ends."""
-    cfg = TINY.replace(noise=noise, total_steps=300, eval_every=300, learning_starts=10_000, max_episode_steps=100,
+    """Stored actions minus the untrained actor's over the 300 steps before the first update: the process's own
+    statistics, and resets at episode ends; the chunk then trains on, its losses finite."""
+    cfg = TINY.replace(noise=noise, total_steps=400, eval_every=400, learning_starts=300, max_episode_steps=100,
                        ou_theta=0.15, ou_max_sigma=0.1, ou_min_sigma=0.1, ou_mu=0.0, gaussian_sigma=0.2, epsilon=0.3)
     trainer = make_train(cfg)
-    state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
-    stored, policy = _stored_and_policy_actions(trainer, state, 300)
+    population = make_population(cfg, seeds=1)
+    state = trainer.init(member_keys(population.seeds), population.hparams)
+    untrained = _actor_of_member_0(state)
+    state, metrics = trainer.chunk(state, population.hparams)
+    assert int(state.members.agent.critic_opt.count[0]) > 0 and np.all(np.isfinite(metrics.losses.critic_loss))
+    stored, policy = _stored_and_policy_actions(trainer, untrained, state, 300)
     extra = (stored - policy)[:, 0]
     if noise == "none":
         np.testing.assert_allclose(extra, 0.0, atol=1e-6)
@@ -200,8 +201,8 @@ def test_the_trainer_acts_with_its_noise_process(noise):
     elif noise == "coloured":  # pink: strongly correlated from step to step, unlike white noise
         assert _lag1(extra) > 0.5
     n = state.members.noise
-    assert float(n.steps[0, 0]) == 300  # the schedule counts every env step
-    assert int(n.episode_step[0, 0]) == 0  # three 100-step episodes: the third just ended and reset it
+    assert float(n.steps[0, 0]) == 400  # the schedule counts every env step
+    assert int(n.episode_step[0, 0]) == 0  # four 100-step episodes: the fourth just ended and reset it
     if noise == "ou":
         np.testing.assert_allclose(np.asarray(n.ou[0, 0]), 0.0)  # reset to mu at the episode end
 
@@ -282,7 +283,7 @@ def test_the_policy_takes_over_when_random_warmup_ends():
     cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
     trainer = make_train(cfg)
     state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
-    stored, policy = _stored_and_policy_actions(trainer, state, 200)
+    stored, policy = _stored_and_policy_actions(trainer, _actor_of_member_0(state), state, 200)
     np.testing.assert_allclose(stored[120:], policy[120:], atol=1e-6)  # the actor's own actions from step 120
     assert np.all(np.abs(stored[:120] - policy[:120]) > 1e-4)  # before it, random ones
 
