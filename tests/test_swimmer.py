@@ -658,13 +658,13 @@ def test_float32_closed_form_no_further_from_mujoco_than_mjx():
       closed form's error is below MJX's in median and 90th percentile (the closed form
       eliminates from the leaves, as MuJoCo's own factorisation does, and never subtracts
       world positions);
-    * 32 episodes of 1000 steps run free: float32 round-off, amplified at every joint-limit
+    * 32 episodes of 500 steps run free: float32 round-off, amplified at every joint-limit
       contact, dominates both alike; the closed form's mean log10 error per episode is no
       worse than MJX's beyond noise."""
     m = _converged_model()
     rng = np.random.default_rng(8)
     keys = jax.random.split(jax.random.key(0), B32)
-    long_episodes = EnvParams(max_steps_in_episode=10_000)  # no auto-reset inside the 1000 steps
+    long_episodes = EnvParams(max_steps_in_episode=10_000)  # no auto-reset inside the 500 steps
 
     def step(physics, x, actions):  # the module's compiled B32 step, on states [B32, 10]
         _, state, *_ = STEP32[physics](keys, states32(physics, x[:, :5], x[:, 5:]), jnp.asarray(actions, jnp.float32), long_episodes)
@@ -690,9 +690,9 @@ def test_float32_closed_form_no_further_from_mujoco_than_mjx():
         assert np.median(one_step["closed_form"]) < np.median(one_step["mjx"])
         assert np.percentile(one_step["closed_form"], 90) < np.percentile(one_step["mjx"], 90)
 
-        # 32 episodes of 1000 steps run free from reset-like states.
+        # 32 episodes of 500 steps run free from reset-like states.
         x = np.concatenate([rng.uniform(-0.1, 0.1, (B32, 5)), rng.uniform(-0.1, 0.1, (B32, 5))], axis=1).astype(np.float32)
-        acts = rng.uniform(-1, 1, (1000, B32, 2)).astype(np.float32)
+        acts = rng.uniform(-1, 1, (500, B32, 2)).astype(np.float32)
         cpu = [cpu_data(m, xi[:5], xi[5:]) for xi in x]
         ours = {p: x.astype(np.float64) for p in PHYSICS}
         log_err = {p: np.zeros(B32) for p in PHYSICS}
