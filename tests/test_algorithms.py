@@ -52,8 +52,8 @@ def test_an_update_moves_what_the_contract_says(name):
     """On a step that trains everything (TD3's policy_delay-th), every trained network and optimiser state moves, every target follows."""
     alg = algorithms.make(BASE.replace(algorithm=name), SPACES)
     hp = BASE.hparams()
-    agent = alg.init(jax.random.key(0), hp)
-    new, metrics = alg.update(agent, BATCH, jax.random.key(5), hp, jnp.int32(BASE.policy_delay - 1))
+    agent = jax.jit(alg.init)(jax.random.key(0), hp)  # jitted, as the trainer runs them (one compile, not one per op)
+    new, metrics = jax.jit(alg.update)(agent, BATCH, jax.random.key(5), hp, jnp.int32(BASE.policy_delay - 1))
     assert type(metrics) is alg.metrics and bool(alg.finite(new, metrics, jnp.int32(BASE.policy_delay - 1)))
     moved = {field: any(not np.array_equal(a, b) for a, b in zip(jax.tree.leaves(getattr(agent, field)), jax.tree.leaves(getattr(new, field))))
              for field in agent._fields}

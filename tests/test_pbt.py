@@ -468,10 +468,11 @@ def test_an_update_takes_its_learning_rates_from_the_hyperparameters_it_is_given
                        terminated=jnp.zeros(4))
     for name in ("ddpg", "td3"):
         algorithm = make_algorithm(CONFIG.replace(algorithm=name, policy_delay=1), Spaces(2, 1, (-1.0,), (1.0,)))
-        agent = algorithm.init(jax.random.key(0), CONFIG.hparams())
+        agent = jax.jit(algorithm.init)(jax.random.key(0), CONFIG.hparams())
+        update = jax.jit(algorithm.update)  # the rates are traced: both settings run one program
         for actor_lr, critic_lr in [(0.0, 1e-2), (1e-2, 0.0)]:  # a rate of 0 (no Config takes it) leaves its network as it was
             hp = CONFIG.hparams()._replace(actor_lr=jnp.float32(actor_lr), critic_lr=jnp.float32(critic_lr))
-            new, _ = algorithm.update(agent, batch, jax.random.key(1), hp, jnp.int32(0))
+            new, _ = update(agent, batch, jax.random.key(1), hp, jnp.int32(0))
             moved = {net: not all(jax.tree.leaves(jax.tree.map(np.array_equal, getattr(new, net), getattr(agent, net))))
                      for net in algorithm.trained}
             assert moved == {algorithm.trained[0]: actor_lr > 0, algorithm.trained[1]: critic_lr > 0}, (name, moved)

@@ -43,40 +43,28 @@ def test_chunk_shapes_and_episode_log():
     assert np.all(np.isfinite(metrics[-1].losses.critic_loss))
 
 
-@pytest.mark.slow
 def test_divergence_is_found_per_member_from_losses_and_final_parameters():
-    """``ChunkMetrics.nonfinite``: the first iteration with a non-finite loss, or the chunk's last for bad parameters."""
-    cfg = TINY.replace(learning_starts=600)  # chunk 0 (iterations 0-499) does not learn: its NaN losses are placeholders
-    trainer = make_train(cfg)
-    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1e30]}, seeds=1)  # 1e30 overflows the critic loss (inf)
-    state = trainer.init(member_keys(pop.seeds), pop.hparams)
-    kernel = state.members.agent.actor["params"]["MLP_0"]["Dense_0"]["kernel"]
-    poisoned = jax.tree.map(lambda x: x, state.members.agent.actor)
-    poisoned["params"]["MLP_0"]["Dense_0"]["kernel"] = kernel.at[1, 0, 0].set(jnp.nan)  # member 1's actor: one NaN weight
-    state = state._replace(members=state.members._replace(agent=state.members.agent._replace(actor=poisoned)))
-    state, m0 = trainer.chunk(state, pop.hparams)
-    assert np.asarray(m0.nonfinite).tolist() == [-1, cfg.chunk_iterations - 1, -1]  # only the parameters tell, at the end
-    state, m1 = trainer.chunk(state, pop.hparams)
-    first_update = cfg.learning_starts - 1  # iteration 599 learns: (599 + 1) * 1 env >= 600
-    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update]  # member 1's NaN actor makes NaN losses
+    """``ChunkMetrics.nonfinite``: the first iteration with a non-finite loss, or the chunk's last for bad parameters.
 
-
-def test_ddpg_divergence_is_seen_in_the_actor_loss_alone():
-    """A member whose actor alone goes non-finite is reported from its first bad update, where only the actor loss
-    tells: its actions are random (so the buffer stays finite) and its target actor is still finite, so that update's
-    critic loss is finite; the critic loss turns NaN only an update later, through the target actor."""
-    cfg = TINY.replace(learning_starts=600, random_steps=10_000)
+    Member 2's reward scale of 1e30 overflows its critic loss (inf) at its first update. Member 1's actor has one NaN
+    weight: before any update only its parameters tell, at the chunk's end; from its first update its actor loss tells,
+    though its actions are random (so its buffer stays finite) and its target actor is still finite, so that update's
+    critic loss is finite (it turns NaN only an update later, through the target actor)."""
+    cfg = TINY.replace(learning_starts=600, random_steps=10_000)  # chunk 0 (iterations 0-499) does not learn
     trainer = make_train(cfg)
-    pop = make_population(cfg, {"reward_scale": [1.0, 1.0]}, seeds=1)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1e30]}, seeds=1)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     actor = jax.tree.map(lambda x: x, state.members.agent.actor)
     actor["params"]["MLP_0"]["Dense_0"]["kernel"] = actor["params"]["MLP_0"]["Dense_0"]["kernel"].at[1, 0, 0].set(jnp.nan)
     state = state._replace(members=state.members._replace(agent=state.members.agent._replace(actor=actor)))
-    state, _ = trainer.chunk(state, pop.hparams)  # no update yet
+    state, m0 = trainer.chunk(state, pop.hparams)
+    assert np.asarray(m0.nonfinite).tolist() == [-1, cfg.chunk_iterations - 1, -1]  # only the parameters tell, at the end
     state, m1 = trainer.chunk(state, pop.hparams)
-    first_update = cfg.learning_starts - 1
-    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update]
-    assert np.isfinite(np.asarray(m1.losses.critic_loss)[0])
+    first_update = cfg.learning_starts - 1  # iteration 599 learns: (599 + 1) * 1 env >= 600
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update]
+    losses = jax.tree.map(np.asarray, m1.losses)
+    assert np.isfinite(losses.critic_loss[0]) and np.isfinite(losses.actor_loss[0])  # the healthy member
+    assert np.isnan(losses.actor_loss[1]) and not np.isfinite(losses.critic_loss[2])
 
 
 @pytest.mark.slow
@@ -146,9 +134,9 @@ def test_member_k_equals_member_k_alone():
 
 @pytest.mark.slow
 def test_train_in_one_program_equals_chunk_loop():
-    cfg = TINY.replace(total_steps=400, eval_every=200)
+    cfg = TINY.replace(total_steps=600, eval_every=300)  # the member_k test's config: its chunk program once per machine
     trainer = make_train(cfg)
-    pop = make_population(cfg, seeds=2)
+    pop = make_population(cfg, seeds=1)
     state_loop, metrics_loop = _run_chunks(trainer, pop)
     state_one, metrics_one = trainer.train(member_keys(pop.seeds), pop.hparams)
     for a, b in zip(jax.tree.leaves(state_loop.members.agent), jax.tree.leaves(state_one.members.agent)):
