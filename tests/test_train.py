@@ -96,7 +96,8 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
 
 @pytest.mark.slow
 def test_truncation_stores_the_true_final_observation():
-    cfg = TINY.replace(total_steps=200, eval_every=200, max_episode_steps=100, learning_starts=10_000)
+    # The warm-up test's config (one program for both): what is stored does not depend on where actions come from.
+    cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
     trainer = make_train(cfg)
     pop = make_population(cfg, seeds=1)
     state, _ = _run_chunks(trainer, pop)
