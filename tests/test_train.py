@@ -274,15 +274,9 @@ def test_the_policy_takes_over_when_random_warmup_ends():
     state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
     stored, policy = _stored_and_policy_actions(trainer, _actor_of_member_0(state), state, 200)
     np.testing.assert_allclose(stored[120:], policy[120:], atol=1e-6)  # the actor's own actions from step 120
-    assert np.all(np.abs(stored[:120] - policy[:120]) > 1e-4)  # before it, random ones
-
-
-@pytest.mark.slow
-def test_random_warmup_actions_are_uniform():
-    cfg = TINY.replace(total_steps=300, eval_every=300, random_steps=300, learning_starts=10_000, noise="none")
-    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
-    actions = np.asarray(state.members.buffer.data.action[0, :300, 0])
-    assert actions.min() < -0.9 and actions.max() > 0.9 and abs(actions.mean()) < 0.15
+    assert np.all(np.abs(stored[:120] - policy[:120]) > 1e-4)  # before it, random ones: uniform over the action box
+    warmup = stored[:120, 0]
+    assert warmup.min() < -0.9 and warmup.max() > 0.9 and abs(warmup.mean()) < 0.15
 
 
 @pytest.mark.slow  # the quick tier's adapter test is test_brax_adapter_reports_termination_and_truncation_apart
