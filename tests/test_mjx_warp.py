@@ -93,8 +93,8 @@ def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_the_closed_form(drift):
     """Over 1,000 env steps of each of 2 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
     from C's state (and free-running over the first 250), is within 10x of the float32 closed form's on the same
     trajectories (medians and 90th percentiles; a free run's largest errors are the limits' chaos, any program's, see
-    tests/test_planar_chain.py). The closed form is no further from C MuJoCo than MJX's JAX backend
-    (tests/test_swimmer.py), so this bound is at least as tight as one against that backend."""
+    tests/test_planar_chain.py). The closed form is nearer C MuJoCo than MJX's JAX backend in one step and alike in free
+    runs (tests/test_swimmer.py), so this bound is about as tight as one against that backend."""
     rows = []
     for p, (forced, free) in drift.items():
         row = (np.median(forced), np.percentile(forced, 90), forced.max(), np.median(free), np.percentile(free, 90))

@@ -15,6 +15,9 @@ TINY = Config(
     total_steps=1_000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1_000,
     learning_starts=64, max_episode_steps=100, eval_episodes=2,
 )
+# Configs that two tests each run, so that the compile cache holds one program for both:
+TWO_CHUNKS = TINY.replace(total_steps=600, eval_every=300)  # member k alone; one program against the chunk loop
+WARMUP = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")  # warm-up; truncation
 
 
 def _run_chunks(trainer, population):
@@ -96,8 +99,7 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
 
 @pytest.mark.slow
 def test_truncation_stores_the_true_final_observation():
-    # The warm-up test's config (one program for both): what is stored does not depend on where actions come from.
-    cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
+    cfg = WARMUP  # what is stored does not depend on where the actions come from
     trainer = make_train(cfg)
     pop = make_population(cfg, seeds=1)
     state, _ = _run_chunks(trainer, pop)
@@ -115,7 +117,7 @@ def test_truncation_stores_the_true_final_observation():
 @pytest.mark.slow
 def test_member_k_equals_member_k_alone():
     """A member's run depends only on its seed and hyperparameters, not on its neighbours."""
-    cfg = TINY.replace(total_steps=600, eval_every=300)
+    cfg = TWO_CHUNKS
     trainer = make_train(cfg)
     pop = make_population(cfg, {"actor_lr": [1e-4, 1e-3], "tau": [0.01, 0.1]}, seeds=2)
     state_all, metrics_all = _run_chunks(trainer, pop)
@@ -135,7 +137,7 @@ def test_member_k_equals_member_k_alone():
 
 @pytest.mark.slow
 def test_train_in_one_program_equals_chunk_loop():
-    cfg = TINY.replace(total_steps=600, eval_every=300)  # the member_k test's config: its chunk program once per machine
+    cfg = TWO_CHUNKS
     trainer = make_train(cfg)
     pop = make_population(cfg, seeds=1)
     state_loop, metrics_loop = _run_chunks(trainer, pop)
@@ -269,7 +271,7 @@ def test_the_trainer_acts_with_the_algorithms_explore_hook(monkeypatch):
 
 @pytest.mark.slow
 def test_the_policy_takes_over_when_random_warmup_ends():
-    cfg = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")
+    cfg = WARMUP
     trainer = make_train(cfg)
     state, _ = _run_chunks(trainer, make_population(cfg, seeds=1))
     stored, policy = _stored_and_policy_actions(trainer, _actor_of_member_0(state), state, 200)
