@@ -242,9 +242,12 @@ def test_evaluate_leaves_diverged_members_out_as_the_summary_does(run_dir, tmp_p
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("corrupt", ["_METADATA", "manifest.ocdbt", "d"])
-def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt):
-    """In a new process, as a user runs it: one error line, no orbax or asyncio noise as the process ends."""
+@pytest.mark.parametrize("corrupt, tool", [("_METADATA", "evaluate"), ("manifest.ocdbt", "render"), ("d", "evaluate")])
+def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt, tool):
+    """In a new process, as a user runs it: one error line, no orbax or asyncio noise as the process ends.
+
+    Each part of orbax's layout is corrupted once, and each tool meets at least one (both read the parameters through
+    ``evaluate.load_actor``)."""
     import shutil
     import subprocess
     import sys
@@ -254,11 +257,10 @@ def test_corrupt_params_are_one_line_and_nothing_more(run_dir, tmp_path, corrupt
     target = run / "params" / corrupt
     for path in sorted(target.iterdir()) if target.is_dir() else [target]:
         path.write_bytes(b"\xf9 not what orbax wrote")
-    for tool in ("evaluate", "render"):
-        done = subprocess.run([sys.executable, "-m", f"ddpg_jax.{tool}", str(run), "--episodes" if tool == "evaluate" else "--steps", "1"],
-                              capture_output=True, text=True, timeout=300)
-        assert done.returncode == 2, done.stderr
-        assert done.stderr.startswith(f"error: the saved parameters in {run / 'params'} are unreadable (") and done.stderr.count("\n") == 1, done.stderr
+    done = subprocess.run([sys.executable, "-m", f"ddpg_jax.{tool}", str(run), "--episodes" if tool == "evaluate" else "--steps", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"error: the saved parameters in {run / 'params'} are unreadable (") and done.stderr.count("\n") == 1, done.stderr
 
 
 def test_best_member_is_picked_by_the_in_jax_evaluation_and_read_on_gymnasium(run_dir, capsys, tmp_path):

@@ -2,6 +2,8 @@
 
 ``--xla_force_host_platform_device_count`` must be set before jax starts, so each test
 runs a small script in a fresh interpreter and the rest of the suite keeps one device.
+Every script starts from the same population (``POPULATION``), so that the compile cache
+holds one program of each kind for all of them.
 """
 
 import json
@@ -12,17 +14,23 @@ import textwrap
 
 import pytest
 
-SCRIPT = textwrap.dedent(
+POPULATION = textwrap.dedent(
     """
-    import json, sys
+    from ddpg_jax import Config, make_population
+    cfg = Config(total_steps=600, eval_every=200, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=2)  # 6 members: padded to 8 on 4 devices
+    """
+)
+
+SCRIPT = POPULATION + textwrap.dedent(
+    """
+    import json
     import jax, numpy as np
-    from ddpg_jax import Config, make_population, make_train, member_keys
+    from ddpg_jax import make_train, member_keys
     from ddpg_jax.sharding import make_mesh, pad_members, padded_size, shard_trainer
 
     assert jax.device_count() == 4, jax.devices()
-    cfg = Config(total_steps=400, eval_every=200, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
-                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
-    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=int(sys.argv[1]))
     trainer = make_train(cfg)
 
     # Unsharded reference: the whole population on one device.
@@ -51,16 +59,16 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def _run(seeds: int) -> dict:
+def _run() -> dict:
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", SCRIPT, str(seeds)], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 @pytest.mark.slow
 def test_sharded_equals_unsharded_with_padding():
-    result = _run(seeds=2)  # 6 members over 4 devices: padded to 8, padding dropped
+    result = _run()  # 6 members over 4 devices: padded to 8, padding dropped
     assert result["members"] == 6 and result["padded"] == 8
     assert result["devices_used"] == 4
     # Members are independent: the same arithmetic per member, up to float reassociation.
@@ -69,16 +77,12 @@ def test_sharded_equals_unsharded_with_padding():
     assert result["whole_diff"] < 1e-3
 
 
-RESUME_SCRIPT = textwrap.dedent(
+RESUME_SCRIPT = POPULATION + textwrap.dedent(
     """
     import json, sys
     import jax, numpy as np
-    from ddpg_jax import Config, make_population
     from ddpg_jax.driver import run_population
 
-    cfg = Config(total_steps=600, eval_every=200, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
-                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
-    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=1)  # 3 members: padded to 4 on 4 devices
     mode, ckpt_dir = sys.argv[1], sys.argv[2]
 
     def stop_after_one(step, metrics):
@@ -109,13 +113,13 @@ def _run_resume(mode: str, ckpt_dir: str, devices: int) -> dict:
 
 @pytest.mark.slow
 def test_resume_on_a_different_number_of_devices(tmp_path):
-    """Interrupted on 4 devices (3 members padded to 4), resumed on 1: the same results."""
+    """Interrupted on 4 devices (6 members padded to 8), resumed on 1: the same results."""
     assert _run_resume("interrupt", str(tmp_path), devices=4)["devices"] == 4
     resumed = _run_resume("resume", str(tmp_path), devices=1)
     straight = _run_resume("straight", str(tmp_path / "unused"), devices=1)
     assert resumed["devices"] == 1
     assert resumed["trained"] == straight["trained"] * 2 // 3  # chunks 2 and 3 of 3: it did not start over
-    assert len(resumed["eval"]) == len(straight["eval"]) == 3 * 3 * 2
+    assert len(resumed["eval"]) == len(straight["eval"]) == 3 * 6 * 2  # chunks x members x episodes
     # Sharded and unsharded arithmetic agree to float rounding, not bit for bit.
     assert max(abs(a - b) for a, b in zip(resumed["eval"], straight["eval"])) < 1e-2
     assert max(abs(a - b) for a, b in zip(resumed["actor"], straight["actor"])) < 1e-3
@@ -143,18 +147,14 @@ def test_initialize_distributed_reads_the_environment_and_arguments_win(monkeypa
     ]
 
 
-PBT_SCRIPT = textwrap.dedent(
+PBT_SCRIPT = POPULATION + textwrap.dedent(
     """
     import json
     import jax, jax.numpy as jnp, numpy as np
-    from ddpg_jax import PBT, Config, Perturb, make_population, make_train, member_keys
+    from ddpg_jax import PBT, Perturb, make_train, member_keys
     from ddpg_jax.driver import run_population
     from ddpg_jax.pbt import copy_members
     from ddpg_jax.sharding import make_mesh, pad_members, padded_size, shard_trainer
-
-    cfg = Config(total_steps=600, eval_every=100, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
-                 learning_starts=64, max_episode_steps=100, eval_episodes=2)
-    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=2)  # 6 members: padded to 8 on 4 devices
 
     # The copy itself, on a sharded state: members 1 and 6 take 4's and 0's state (other devices' members).
     mesh = make_mesh()

@@ -146,19 +146,6 @@ def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_populat
 
 
 @pytest.mark.slow
-def test_td3_trains_a_chunk():
-    """Every noise process and environment reaches the update through the trainer as for DDPG (tests/test_train.py)."""
-    cfg = Config(algorithm="td3", total_steps=300, eval_every=300, hidden_sizes=(8, 8), batch_size=16,
-                 buffer_size=300, learning_starts=64, max_episode_steps=100, eval_episodes=1)
-    state, metrics = make_train(cfg).train(member_keys([0, 1]), make_population(cfg, seeds=2).hparams)
-    agent = state.members.agent
-    assert jax.tree.leaves(agent.critics)[0].shape[:2] == (2, 2)  # [members, twin critics, ...]
-    # Steps 63..299 update: 237 critic updates, and the actor on every second of them.
-    assert np.all(np.asarray(agent.updates) == 237) and np.all(np.asarray(agent.actor_opt.count) == 118)
-    assert np.all(np.isfinite(metrics.losses.critic_loss)) and np.all(np.isfinite(metrics.losses.actor_loss))
-
-
-@pytest.mark.slow
 def test_td3_learns_mountain_car():
     """TD3 learns MountainCarContinuous in DDPG's test budget (20k steps), if later than DDPG.
 

@@ -77,7 +77,8 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     A healthy member never diverges; member 1's NaN actor (its actions are random, so the
     buffer stays finite) diverges at the first actor update, one iteration after learning
     starts, and not at the critic-only update before it; member 2's NaN in its second
-    critic is seen in the parameters the algorithm names (``critics``, stacked)."""
+    critic is seen in the parameters the algorithm names (``critics``, stacked). And the trainer counts TD3's updates:
+    the critics' at every step that learns, the actor's at every second."""
     cfg = TINY.replace(algorithm="td3", learning_starts=600, random_steps=10_000)
     trainer = make_train(cfg)
     pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1.0]}, seeds=1)
@@ -95,6 +96,10 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     first_update = cfg.learning_starts - 1  # critics only (update 1); update 2 (the next iteration) trains the actor
     assert np.asarray(m1.nonfinite).tolist() == [-1, first_update + 1, first_update]
     assert np.isfinite(np.asarray(m1.losses.actor_loss)[0])  # the chunk's mean skips the placeholders
+    # Iterations 599..999 update: 401 critic updates, the actor on every second of them; the critics are twins.
+    agent = state.members.agent
+    assert np.asarray(agent.updates).tolist() == [401] * 3 and np.asarray(agent.actor_opt.count).tolist() == [200] * 3
+    assert jax.tree.leaves(agent.critics)[0].shape[:2] == (3, 2)  # [members, twin critics, ...]
 
 
 @pytest.mark.slow
