@@ -18,6 +18,7 @@ TINY = Config(
 # Configs that two tests each run, so that the compile cache holds one program for both:
 TWO_CHUNKS = TINY.replace(total_steps=600, eval_every=300)  # member k alone; one program against the chunk loop
 WARMUP = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")  # warm-up; truncation
+SHORT = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, learning_starts=50, num_envs=2)  # ties; truncated returns
 
 
 def _run_chunks(trainer, population):
@@ -356,7 +357,7 @@ def test_best_actor_is_the_actor_of_the_best_evaluation():
 def test_best_actor_is_kept_when_an_evaluation_only_ties_the_best():
     """The same first chunk twice (it is a function of the state): the second time with the best return so far set to
     what its evaluation gives (member 0: a tie, which keeps the earlier actor) or just below it (member 1: the new actor)."""
-    cfg = TINY.replace(total_steps=200, eval_every=100, learning_starts=50)
+    cfg = SHORT
     trainer = make_train(cfg)
     pop = make_population(cfg, seeds=2)
     keys = member_keys(pop.seeds)
@@ -380,7 +381,7 @@ def test_best_actor_is_kept_when_an_evaluation_only_ties_the_best():
 def test_a_truncated_episode_starts_its_return_afresh():
     """50-step episodes, ended by the time limit only (MountainCar's car never gets up the hill in 50 steps): a chunk of
     100 steps ends at a truncation, which leaves every running return and length at 0."""
-    cfg = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, learning_starts=10_000, num_envs=2)
+    cfg = SHORT
     trainer = make_train(cfg)
     pop = make_population(cfg, seeds=2)
     state, m = trainer.chunk(trainer.init(member_keys(pop.seeds), pop.hparams), pop.hparams)
