@@ -70,11 +70,12 @@ def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     state, _ = trainer.chunk(state, population.hparams)  # buffers, optimisers and noise with something in them
     parent = jnp.array([0, 0, 2, 1], jnp.int32)
     children = jnp.array([1, 3], jnp.int32)  # 1 takes 0's state, 3 takes 1's (as it was: every copy reads the old state)
+    before = jax.device_get(state.members)
     for copy_buffer in (True, False):
-        copied = jax.jit(copy_members, static_argnums=3)(state.members, children, parent[children], copy_buffer, jnp.int32(100))
+        copied = jax.device_get(jax.jit(copy_members, static_argnums=3)(state.members, children, parent[children], copy_buffer, jnp.int32(100)))
         for member, p in enumerate(np.asarray(parent)):
-            take = lambda tree, i: jax.tree.map(lambda x: np.asarray(x[i]), tree)  # noqa: E731
-            got, want, own = take(copied, member), take(state.members, p), take(state.members, member)
+            take = lambda tree, i: jax.tree.map(lambda x: x[i], tree)  # noqa: E731
+            got, want, own = take(copied, member), take(before, p), take(before, member)
             for field in got._fields:
                 expected = own if (field == "buffer" and not copy_buffer) or (field == "key" and p == member) else want
                 if field == "key" and p != member:  # forked: its own noise from here on, not its parent's replayed
