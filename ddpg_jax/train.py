@@ -194,7 +194,8 @@ def init_member(parts: Parts, key: jax.Array, hp: HParams) -> MemberState:
         agent=agent,
         buffer=replay.init(parts.config.buffer_size, parts.obs_dim, parts.action_dim),
         noise=jax.vmap(parts.noise.init, in_axes=(0, None))(jax.random.split(k_noise, n_envs), hp),
-        env_state=env_state,
+        # strongly typed, as every later chunk's state is: a weakly typed reset (gymnax's Pendulum) would be traced again
+        env_state=jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), env_state),
         obs=obs.astype(jnp.float32),
         episode_return=jnp.zeros((n_envs,), jnp.float32),
         episode_length=jnp.zeros((n_envs,), jnp.int32),

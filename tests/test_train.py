@@ -21,10 +21,11 @@ WARMUP = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learnin
 SHORT = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, learning_starts=50, num_envs=2)  # ties; truncated returns
 
 
-def _run_chunks(trainer, population):
-    state = trainer.init(member_keys(population.seeds), population.hparams)
+def _run_chunks(trainer, population, state=None, chunks=None):
+    """``chunks`` chunks (all of the run's) from ``state`` (a fresh one); the state after them and each chunk's metrics."""
+    state = trainer.init(member_keys(population.seeds), population.hparams) if state is None else state
     metrics = []
-    for _ in range(trainer.config.num_chunks):
+    for _ in range(trainer.config.num_chunks if chunks is None else chunks):
         state, m = trainer.chunk(state, population.hparams)
         metrics.append(jax.device_get(m))
     return state, metrics
@@ -316,13 +317,40 @@ def test_learns_mountain_car():
     assert reached.sum() >= 6, (final, reached)
 
 
+class Traces:
+    """How many functions JAX traces for jit inside ``with TRACES:`` (JAX's listeners cannot be removed: one for the module)."""
+
+    def __init__(self):
+        self.counting, self.count = False, 0
+        jax.monitoring.register_event_duration_secs_listener(self._event)
+
+    def _event(self, event, duration, **kwargs):
+        self.count += self.counting and event == "/jax/core/compile/jaxpr_trace_duration"
+
+    def __enter__(self):
+        self.counting, self.count = True, 0
+        return self
+
+    def __exit__(self, *exc):
+        self.counting = False
+
+
+TRACES = Traces()
+
+
 @pytest.mark.slow
 def test_pendulum_improves_clearly():
+    """And gymnax's Pendulum, whose reset makes weakly typed state, is traced once: every chunk after the first reuses its program."""
     cfg = Config(
         env="Pendulum-v1", total_steps=10_000, eval_every=2_000, hidden_sizes=(64, 64), noise="gaussian",
         gaussian_sigma=0.3, learning_starts=1_000, random_steps=1_000, eval_episodes=3, actor_lr=1e-3,
     )
-    _, metrics = _run_chunks(make_train(cfg), make_population(cfg, seeds=4))
+    trainer, population = make_train(cfg), make_population(cfg, seeds=4)
+    state, first_chunk = trainer.chunk(trainer.init(member_keys(population.seeds), population.hparams), population.hparams)
+    with TRACES as traced:
+        _, metrics = _run_chunks(trainer, population, state, chunks=cfg.num_chunks - 1)
+    assert traced.count == 0
+    metrics = [jax.device_get(first_chunk)] + metrics
     first = metrics[0].evaluation.episode_return.mean()
     last = metrics[-1].evaluation.episode_return.mean(axis=1)
     # Random/untrained policies score about -1200 to -1500; swinging up and balancing, about -150 to -400.
