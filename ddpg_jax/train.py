@@ -194,8 +194,7 @@ def init_member(parts: Parts, key: jax.Array, hp: HParams) -> MemberState:
         agent=agent,
         buffer=replay.init(parts.config.buffer_size, parts.obs_dim, parts.action_dim),
         noise=jax.vmap(parts.noise.init, in_axes=(0, None))(jax.random.split(k_noise, n_envs), hp),
-        # strongly typed, as every later chunk's state is: a weakly typed reset (gymnax's Pendulum) would be traced again
-        env_state=jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), env_state),
+        env_state=env_state,
         obs=obs.astype(jnp.float32),
         episode_return=jnp.zeros((n_envs,), jnp.float32),
         episode_length=jnp.zeros((n_envs,), jnp.int32),
@@ -323,7 +322,11 @@ def first_nonfinite(parts: Parts, finite: jax.Array, iterations: jax.Array, agen
 
 # ------------------------------------------------------------------ the population
 def init_population(parts: Parts, keys: jax.Array, hparams: HParams) -> TrainState:
-    return TrainState(members=jax.vmap(functools.partial(init_member, parts))(keys, hparams), iteration=jnp.zeros((), jnp.int32))
+    members = jax.vmap(functools.partial(init_member, parts))(keys, hparams)
+    # Strongly typed, as every later chunk's state is: a weakly typed leaf (gymnax's Pendulum resets to some, an
+    # algorithm's init may make some) would have the second chunk traced and compiled again.
+    members = jax.tree.map(lambda x: jax.lax.convert_element_type(x, x.dtype), members)
+    return TrainState(members=members, iteration=jnp.zeros((), jnp.int32))
 
 
 def train_chunk(parts: Parts, state: TrainState, hparams: HParams) -> tuple[TrainState, ChunkMetrics]:
