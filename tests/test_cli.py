@@ -712,6 +712,17 @@ def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_pa
     jax.tree.map(lambda x, y: np.testing.assert_array_equal(x[:2], y[:2]), checkpoint.load_params(absurd), checkpoint.load_params(sane))
 
 
+# tests/test_train.py's TD3_LATE with 4 members (its TD3 divergence test's program): random actions throughout, the
+# first update at step 600.
+TD3_LATE = """\
+from ddpg_jax import Config
+config = Config(algorithm="td3", total_steps=1000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
+                learning_starts=600, random_steps=10_000, max_episode_steps=100, eval_episodes=2)
+sweep = {"reward_scale": [1.0, 1e30]}
+seeds = 2
+"""
+
+
 @pytest.mark.slow
 def test_a_td3_run_reports_only_its_diverging_members(tmp_path, capsys):
     """TD3 through the command line: its actor loss between delayed actor updates is a placeholder, not divergence.
@@ -719,11 +730,10 @@ def test_a_td3_run_reports_only_its_diverging_members(tmp_path, capsys):
     reward_scale=1e30 overflows both critics' loss at the first update: those members diverge
     there; the others train on, and the summary's metric columns are TD3's."""
     out = tmp_path / "td3"
-    argv = [str(write_config(tmp_path, REWARD_SCALES % "1e30")), "--set", "algorithm=td3", "--out", str(out), "--quiet"]
-    assert cli.main(argv) == cli.EXIT_DIVERGED
+    assert cli.main([str(write_config(tmp_path, TD3_LATE)), "--out", str(out), "--quiet"]) == cli.EXIT_DIVERGED
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("warning: 2 of 4 members diverged")
     divergence = pd.read_csv(out / "divergence.csv")
-    assert divergence["member"].tolist() == [2, 3] and divergence["step"].tolist() == [128, 128]
+    assert divergence["member"].tolist() == [2, 3] and divergence["step"].tolist() == [600, 600]
     summary = pd.read_csv(out / "summary.csv")
     assert summary["diverged"].tolist() == [0, 2] and summary["seeds_in_mean"].tolist() == [2, 0]
     assert np.isfinite(summary.loc[0, ["final_critic_loss", "final_actor_loss", "final_q_mean"]].to_numpy(float)).all()

@@ -16,9 +16,14 @@ TINY = Config(
     learning_starts=64, max_episode_steps=100, eval_episodes=2,
 )
 # Configs that two tests each run, so that the compile cache holds one program for both:
-TWO_CHUNKS = TINY.replace(total_steps=600, eval_every=300)  # member k alone; one program against the chunk loop
+TWO_CHUNKS = TINY.replace(total_steps=600, eval_every=300)  # member k alone; one program against the chunk loop; the best actor
 WARMUP = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")  # warm-up; truncation
 SHORT = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, learning_starts=50, num_envs=2)  # ties; truncated returns
+# Shapes, divergence and update counts: 2 envs, 3 updates per step, random actions throughout (a NaN actor leaves the
+# buffer finite), the first chunk without updates.
+LATE = TINY.replace(num_envs=2, updates_per_step=3, learning_starts=600, random_steps=10_000)
+# TD3's divergence, here and in tests/test_cli.py (its command-line run): one program for both.
+TD3_LATE = TINY.replace(algorithm="td3", learning_starts=600, random_steps=10_000)
 
 
 def _run_chunks(trainer, population, state=None, chunks=None):
@@ -32,13 +37,13 @@ def _run_chunks(trainer, population, state=None, chunks=None):
 
 
 def test_chunk_shapes_and_episode_log():
-    cfg = TINY.replace(num_envs=2, buffer_size=1_000)
+    cfg = LATE
     trainer = make_train(cfg)
-    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3]}, seeds=1)
+    pop = make_population(cfg, {"ou_theta": [0.1, 0.2, 0.3, 0.4]}, seeds=1)
     state, metrics = _run_chunks(trainer, pop)
     m = metrics[0]
-    assert m.episodes.done.shape == (3, cfg.chunk_iterations, 2)
-    assert m.evaluation.episode_return.shape == (3, cfg.eval_episodes)
+    assert m.episodes.done.shape == (4, cfg.chunk_iterations, 2)
+    assert m.evaluation.episode_return.shape == (4, cfg.eval_episodes)
     # 100-step episodes: every env finishes exactly 2 episodes per 250 iterations... of length 100.
     assert np.all(m.episodes.episode_length[m.episodes.done] == 100)
     assert np.all(m.evaluation.episode_length == 100)
@@ -55,18 +60,19 @@ def test_divergence_is_found_per_member_from_losses_and_final_parameters():
     weight: before any update only its parameters tell, at the chunk's end; from its first update its actor loss tells,
     though its actions are random (so its buffer stays finite) and its target actor is still finite, so that update's
     critic loss is finite (it turns NaN only an update later, through the target actor)."""
-    cfg = TINY.replace(learning_starts=600, random_steps=10_000)  # chunk 0 (iterations 0-499) does not learn
+    cfg = LATE  # chunk 0 (iterations 0-249) does not learn
     trainer = make_train(cfg)
-    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1e30]}, seeds=1)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1e30, 1.0]}, seeds=1)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     actor = jax.tree.map(lambda x: x, state.members.agent.actor)
     actor["params"]["MLP_0"]["Dense_0"]["kernel"] = actor["params"]["MLP_0"]["Dense_0"]["kernel"].at[1, 0, 0].set(jnp.nan)
     state = state._replace(members=state.members._replace(agent=state.members.agent._replace(actor=actor)))
     state, m0 = trainer.chunk(state, pop.hparams)
-    assert np.asarray(m0.nonfinite).tolist() == [-1, cfg.chunk_iterations - 1, -1]  # only the parameters tell, at the end
+    assert np.asarray(m0.nonfinite).tolist() == [-1, cfg.chunk_iterations - 1, -1, -1]  # only the parameters tell, at the end
     state, m1 = trainer.chunk(state, pop.hparams)
-    first_update = cfg.learning_starts - 1  # iteration 599 learns: (599 + 1) * 1 env >= 600
-    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update]
+    first_update = first_learning_iteration(cfg)  # iteration 299 learns: (299 + 1) * 2 envs >= 600
+    assert first_update == 299
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update, first_update, -1]
     losses = jax.tree.map(np.asarray, m1.losses)
     assert np.isfinite(losses.critic_loss[0]) and np.isfinite(losses.actor_loss[0])  # the healthy member
     assert np.isnan(losses.actor_loss[1]) and not np.isfinite(losses.critic_loss[2])
@@ -81,9 +87,9 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     starts, and not at the critic-only update before it; member 2's NaN in its second
     critic is seen in the parameters the algorithm names (``critics``, stacked). And the trainer counts TD3's updates:
     the critics' at every step that learns, the actor's at every second."""
-    cfg = TINY.replace(algorithm="td3", learning_starts=600, random_steps=10_000)
+    cfg = TD3_LATE
     trainer = make_train(cfg)
-    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1.0]}, seeds=1)
+    pop = make_population(cfg, {"reward_scale": [1.0, 1.0, 1.0, 1.0]}, seeds=1)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     agent = state.members.agent
     actor = jax.tree.map(lambda x: x, agent.actor)
@@ -93,15 +99,15 @@ def test_td3_divergence_counts_its_actor_loss_only_on_actor_updates():
     state = state._replace(members=state.members._replace(agent=agent._replace(actor=actor, critics=critics)))
     state, m0 = trainer.chunk(state, pop.hparams)
     last = cfg.chunk_iterations - 1
-    assert np.asarray(m0.nonfinite).tolist() == [-1, last, last]  # no update yet: only the parameters tell
+    assert np.asarray(m0.nonfinite).tolist() == [-1, last, last, -1]  # no update yet: only the parameters tell
     state, m1 = trainer.chunk(state, pop.hparams)
     first_update = cfg.learning_starts - 1  # critics only (update 1); update 2 (the next iteration) trains the actor
-    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update + 1, first_update]
+    assert np.asarray(m1.nonfinite).tolist() == [-1, first_update + 1, first_update, -1]
     assert np.isfinite(np.asarray(m1.losses.actor_loss)[0])  # the chunk's mean skips the placeholders
     # Iterations 599..999 update: 401 critic updates, the actor on every second of them; the critics are twins.
     agent = state.members.agent
-    assert np.asarray(agent.updates).tolist() == [401] * 3 and np.asarray(agent.actor_opt.count).tolist() == [200] * 3
-    assert jax.tree.leaves(agent.critics)[0].shape[:2] == (3, 2)  # [members, twin critics, ...]
+    assert np.asarray(agent.updates).tolist() == [401] * 4 and np.asarray(agent.actor_opt.count).tolist() == [200] * 4
+    assert jax.tree.leaves(agent.critics)[0].shape[:2] == (4, 2)  # [members, twin critics, ...]
 
 
 @pytest.mark.slow
@@ -207,12 +213,12 @@ def test_the_trainer_acts_with_its_noise_process(noise):
 
 @pytest.mark.slow
 def test_updates_per_step_and_learning_starts_count_the_updates():
-    """2 envs, 150 vectorised steps, learning_starts 100: the first update comes at the step that
-    stores transitions 99 and 100 (step 49, counting from 0), so steps 49..149 update, 3 times each."""
-    cfg = TINY.replace(num_envs=2, total_steps=300, eval_every=300, learning_starts=100, updates_per_step=3)
-    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
+    """2 envs, 500 vectorised steps, learning_starts 600: the first update comes at the step that stores transitions
+    599 and 600 (step 299, counting from 0), so steps 299..499 update, 3 times each."""
+    cfg = LATE
+    state, _ = _run_chunks(make_train(cfg), make_population(cfg, {"tau": [0.01, 0.1]}, seeds=2))
     agent = state.members.agent
-    assert int(agent.critic_opt.count[0]) == int(agent.actor_opt.count[0]) == 3 * 101
+    assert np.asarray(agent.critic_opt.count).tolist() == np.asarray(agent.actor_opt.count).tolist() == [3 * 201] * 4
 
 
 @pytest.mark.parametrize("learning_starts, num_envs", [(s, e) for s in (0, 1, 2, 5, 63, 64, 100) for e in (1, 2, 3, 4)])
@@ -228,24 +234,39 @@ class StepProbe(NamedTuple):
     step: jax.Array
 
 
-def _td3_step_probe(config, spaces):
-    """TD3 whose metrics are the shared ``step`` it is given and how far it is from the member's own count (``updates``)."""
-    alg = algorithms.td3.make(config, spaces)
+class Counter(NamedTuple):
+    actor: jax.Array  # a fixed action: nothing to learn, so the test's programs are the trainer's alone
+    updates: jax.Array  # the updates this member has taken
+
+
+def _counter_at_the_upper_bound(config, spaces):
+    """An algorithm without networks whose update counts itself and reports the shared ``step`` it is given and how far
+    that is from the member's own count; it explores on its own, always at the upper action bound."""
 
     def update(agent, batch, key, hp, step):
-        new, _ = alg.update(agent, batch, key, hp, step)
-        return new, StepProbe(lag=(step - agent.updates).astype(jnp.float32), step=step.astype(jnp.float32))
+        probe = StepProbe(lag=(step - agent.updates).astype(jnp.float32), step=step.astype(jnp.float32))
+        return agent._replace(updates=agent.updates + 1), probe
 
-    return alg._replace(update=update, metrics=StepProbe, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
+    return algorithms.Algorithm(
+        init=lambda key, hp: Counter(actor=jnp.zeros(spaces.action_dim, jnp.float32), updates=jnp.zeros((), jnp.int32)),
+        update=update, act=lambda actor, obs: actor, metrics=StepProbe, trained=("actor",), optimizer_states={}, targets={},
+        explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state),
+        finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
+
+
+def _counter_config(num_envs: int, learning_starts: int, updates_per_step: int) -> Config:
+    """120 env steps per env in two chunks, after 50 random ones."""
+    return TINY.replace(algorithm="counter", num_envs=num_envs, total_steps=120 * num_envs, eval_every=60 * num_envs,
+                        buffer_size=120 * num_envs, learning_starts=learning_starts, updates_per_step=updates_per_step,
+                        random_steps=50, eval_episodes=0)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("num_envs, learning_starts, updates_per_step", [(1, 64, 1), (2, 63, 3), (3, 0, 2)])
 def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_envs, learning_starts, updates_per_step):
     """``update``'s unbatched step: the updates every member has taken before this one, whatever learning_starts' offset."""
-    monkeypatch.setitem(algorithms.ALGORITHMS, "td3-step-probe", _td3_step_probe)
-    cfg = TINY.replace(algorithm="td3-step-probe", num_envs=num_envs, total_steps=120 * num_envs, eval_every=60 * num_envs,
-                       buffer_size=120 * num_envs, learning_starts=learning_starts, updates_per_step=updates_per_step, eval_episodes=0)
+    monkeypatch.setitem(algorithms.ALGORITHMS, "counter", _counter_at_the_upper_bound)
+    cfg = _counter_config(num_envs, learning_starts, updates_per_step)
     state, metrics = _run_chunks(make_train(cfg), make_population(cfg, {"tau": [0.01, 0.1]}, seeds=1))
     first, n = first_learning_iteration(cfg), updates_per_step
     for chunk, m in enumerate(metrics):
@@ -260,18 +281,12 @@ def test_the_shared_step_is_every_members_own_count_of_updates(monkeypatch, num_
     assert np.asarray(state.members.agent.updates).tolist() == [(120 - first) * n] * 2
 
 
-def _explore_at_the_upper_bound(config, spaces):
-    """DDPG whose exploration is its own: always the upper action bound, the trainer's noise left alone."""
-    alg = algorithms.ddpg.make(config, spaces)
-    return alg._replace(explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state))
-
-
 @pytest.mark.slow
 def test_the_trainer_acts_with_the_algorithms_explore_hook(monkeypatch):
-    monkeypatch.setitem(algorithms.ALGORITHMS, "ddpg-upper-bound", _explore_at_the_upper_bound)
-    cfg = TINY.replace(algorithm="ddpg-upper-bound", total_steps=200, eval_every=200, random_steps=50, learning_starts=100)
-    state, _ = _run_chunks(make_train(cfg), make_population(cfg, seeds=1))
-    actions = np.asarray(state.members.buffer.data.action[0, :200, 0])
+    monkeypatch.setitem(algorithms.ALGORITHMS, "counter", _counter_at_the_upper_bound)
+    cfg = _counter_config(num_envs=1, learning_starts=64, updates_per_step=1)  # the shared-step test's first program
+    state, _ = _run_chunks(make_train(cfg), make_population(cfg, {"tau": [0.01, 0.1]}, seeds=1))
+    actions = np.asarray(state.members.buffer.data.action[0, :, 0])
     assert np.all(actions[50:] == 1.0) and np.all(actions[:50] < 1.0)  # the hook's, after the uniform warm-up
     assert float(state.members.noise.steps[0, 0]) == 0  # the noise process was never sampled
 
@@ -361,9 +376,9 @@ def test_pendulum_improves_clearly():
 @pytest.mark.slow
 def test_best_actor_is_the_actor_of_the_best_evaluation():
     """Each member keeps the actor of its best mean evaluation (the earliest of equal ones)."""
-    cfg = TINY.replace(total_steps=2_000, eval_every=400)
+    cfg = TWO_CHUNKS.replace(total_steps=1_800)  # six chunks of member k's program (8 members)
     trainer = make_train(cfg)
-    pop = make_population(cfg, seeds=4)
+    pop = make_population(cfg, seeds=8)
     state = trainer.init(member_keys(pop.seeds), pop.hparams)
     assert np.all(np.asarray(state.members.best_eval_return) == -np.inf)
     actors, means = [], []
