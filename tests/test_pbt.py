@@ -65,10 +65,10 @@ def test_fitness_is_the_mean_of_the_last_evaluations_and_minus_inf_when_diverged
 @pytest.mark.slow
 def test_a_replaced_members_state_is_its_parents_leaf_for_leaf():
     trainer = make_train(CONFIG)
-    population = make_population(CONFIG, seeds=4)
+    population = make_population(CONFIG, seeds=8)  # the whole runs' program below (8 members)
     state = trainer.init(member_keys(population.seeds), population.hparams)
     state, _ = trainer.chunk(state, population.hparams)  # buffers, optimisers and noise with something in them
-    parent = jnp.array([0, 0, 2, 1], jnp.int32)
+    parent = jnp.array([0, 0, 2, 1, 4, 5, 6, 7], jnp.int32)
     children = jnp.array([1, 3], jnp.int32)  # 1 takes 0's state, 3 takes 1's (as it was: every copy reads the old state)
     before = jax.device_get(state.members)
     for copy_buffer in (True, False):
