@@ -26,7 +26,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from flax import struct
-from gymnax.environments import environment, spaces
+from envs.base import gymnax_base
+
+environment, spaces = gymnax_base()  # gymnax's base class and spaces, without gymnax's package import
 
 
 @struct.dataclass

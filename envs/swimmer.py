@@ -83,10 +83,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from gymnax.environments import environment, spaces
 
 from envs import planar_chain
-from envs.base import EnvWarning, without_optional_backend_noise
+from envs.base import EnvWarning, gymnax_base, without_optional_backend_noise
+
+environment, spaces = gymnax_base()  # gymnax's base class and spaces, without gymnax's package import
 
 with without_optional_backend_noise():
     from brax.envs import base as brax_base

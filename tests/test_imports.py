@@ -91,3 +91,25 @@ def test_the_graph_sees_deferred_and_from_imports():
     assert "envs.planar_chain" in graph["envs.swimmer"]  # from envs import planar_chain
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set(), "c": {"a", "b"}}) is None
+
+
+def test_the_command_line_starts_without_gymnaxs_environments_and_gymnax_still_imports_whole():
+    """``envs`` loads gymnax's base class and spaces alone (gymnax's package imports seaborn and SciPy's statistics
+    through its Pong); a later ``import gymnax`` is the whole package, with the same classes. In a new process: this
+    one has imported gymnax already."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "import ddpg_jax.cli, envs\n"
+        "print(sorted(m for m in ('gymnax', 'gymnax.environments', 'seaborn', 'scipy.stats') if m in sys.modules))\n"
+        "import gymnax\n"
+        "from gymnax.environments import environment, spaces\n"
+        "env, params = gymnax.make('Pendulum-v1')\n"
+        "print(issubclass(envs.MountainCarContinuous, environment.Environment), gymnax.environments.spaces is spaces,\n"
+        "      isinstance(env.action_space(params), spaces.Box), isinstance(envs.make('MountainCarContinuous-v0')[0], environment.Environment))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["[]", "True True True True"]
