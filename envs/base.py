@@ -49,7 +49,8 @@ def gymnax_base():
         from gymnax.environments import environment, spaces
 
         return environment, spaces
-    sys.meta_path.insert(0, _BindOnImport())
+    if not all(name in sys.modules for name in names):  # the first call: the next ones find them loaded
+        sys.meta_path.insert(0, _BindOnImport())
     for name in names:
         if name not in sys.modules:
             module_spec = importlib.util.spec_from_file_location(name, folder / f"{name.rsplit('.', 1)[1]}.py")

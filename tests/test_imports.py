@@ -104,7 +104,10 @@ def test_the_command_line_starts_without_gymnaxs_environments_and_gymnax_still_i
         "import sys\n"
         "import ddpg_jax.cli, envs\n"
         "print(sorted(m for m in ('gymnax', 'gymnax.environments', 'seaborn', 'scipy.stats') if m in sys.modules))\n"
+        "binders = lambda: sum(type(f).__name__ == '_BindOnImport' for f in sys.meta_path)\n"
+        "print(binders())\n"
         "import gymnax\n"
+        "print(binders())\n"
         "from gymnax.environments import environment, spaces\n"
         "env, params = gymnax.make('Pendulum-v1')\n"
         "print(issubclass(envs.MountainCarContinuous, environment.Environment), gymnax.environments.spaces is spaces,\n"
@@ -112,4 +115,4 @@ def test_the_command_line_starts_without_gymnaxs_environments_and_gymnax_still_i
     )
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines() == ["[]", "True True True True"]
+    assert done.stdout.splitlines() == ["[]", "1", "0", "True True True True"]  # one finder, gone once it has bound them
