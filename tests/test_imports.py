@@ -105,6 +105,7 @@ def test_the_command_line_starts_without_gymnaxs_environments_and_gymnax_still_i
         "import ddpg_jax.cli, envs\n"
         "print(sorted(m for m in ('gymnax', 'gymnax.environments', 'seaborn', 'scipy.stats') if m in sys.modules))\n"
         "binders = lambda: sum(type(f).__name__ == '_BindOnImport' for f in sys.meta_path)\n"
+        "envs.base.gymnax_base()  # as each environment module calls it\n"
         "print(binders())\n"
         "import gymnax\n"
         "print(binders())\n"
