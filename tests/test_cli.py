@@ -23,6 +23,8 @@ from ddpg_jax.config import FIELDS
 from ddpg_jax.run_dir import RunDirError, claim, lock
 from ddpg_jax.train import make_train
 
+import suite_configs
+
 # See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
 
 TINY = """\
@@ -712,13 +714,11 @@ def test_a_diverging_member_is_reported_and_leaves_the_others_bit_for_bit(tmp_pa
     jax.tree.map(lambda x, y: np.testing.assert_array_equal(x[:2], y[:2]), checkpoint.load_params(absurd), checkpoint.load_params(sane))
 
 
-# tests/test_train.py's TD3_LATE with 4 members (its TD3 divergence test's program): random actions throughout, the
-# first update at step 600.
-TD3_LATE = """\
+# TD3_LATE's program, which tests/test_train.py's TD3 divergence test runs through the trainer.
+TD3_LATE_FILE = f"""\
 from ddpg_jax import Config
-config = Config(algorithm="td3", total_steps=1000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1000,
-                learning_starts=600, random_steps=10_000, max_episode_steps=100, eval_episodes=2)
-sweep = {"reward_scale": [1.0, 1e30]}
+config = {suite_configs.TD3_LATE!r}
+sweep = {{"reward_scale": [1.0, 1e30]}}
 seeds = 2
 """
 
@@ -730,7 +730,7 @@ def test_a_td3_run_reports_only_its_diverging_members(tmp_path, capsys):
     reward_scale=1e30 overflows both critics' loss at the first update: those members diverge
     there; the others train on, and the summary's metric columns are TD3's."""
     out = tmp_path / "td3"
-    assert cli.main([str(write_config(tmp_path, TD3_LATE)), "--out", str(out), "--quiet"]) == cli.EXIT_DIVERGED
+    assert cli.main([str(write_config(tmp_path, TD3_LATE_FILE)), "--out", str(out), "--quiet"]) == cli.EXIT_DIVERGED
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith("warning: 2 of 4 members diverged")
     divergence = pd.read_csv(out / "divergence.csv")
     assert divergence["member"].tolist() == [2, 3] and divergence["step"].tolist() == [600, 600]

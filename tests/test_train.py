@@ -10,11 +10,8 @@ import pytest
 import envs
 from ddpg_jax import Config, algorithms, make_population, make_train, member_keys
 from ddpg_jax.train import first_learning_iteration
+from suite_configs import TD3_LATE, TINY
 
-TINY = Config(
-    total_steps=1_000, eval_every=500, hidden_sizes=(16, 16), batch_size=32, buffer_size=1_000,
-    learning_starts=64, max_episode_steps=100, eval_episodes=2,
-)
 # Configs that two tests each run, so that the compile cache holds one program for both:
 TWO_CHUNKS = TINY.replace(total_steps=600, eval_every=300)  # member k alone; one program against the chunk loop; the best actor
 WARMUP = TINY.replace(total_steps=200, eval_every=200, random_steps=120, learning_starts=10_000, noise="none")  # warm-up; truncation
@@ -22,8 +19,6 @@ SHORT = TINY.replace(total_steps=200, eval_every=100, max_episode_steps=50, lear
 # Shapes, divergence and update counts: 2 envs, 3 updates per step, random actions throughout (a NaN actor leaves the
 # buffer finite), the first chunk without updates.
 LATE = TINY.replace(num_envs=2, updates_per_step=3, learning_starts=600, random_steps=10_000)
-# TD3's divergence, here and in tests/test_cli.py (its command-line run): one program for both.
-TD3_LATE = TINY.replace(algorithm="td3", learning_starts=600, random_steps=10_000)
 
 
 def _run_chunks(trainer, population, state=None, chunks=None):
