@@ -37,10 +37,10 @@ def gymnax_base():
     """gymnax's ``environment`` and ``spaces`` modules: the base class and spaces of every environment here.
 
     Loaded as themselves (``gymnax.environments.environment`` and ``.spaces``) but without gymnax's package
-    ``__init__``, which imports every environment gymnax ships: its Pong imports seaborn and SciPy's statistics, and
-    that is most of a command-line process's start. A later ``import gymnax`` finds the two modules already loaded, so
-    its classes and ours are the same classes. Where gymnax is imported already, or its files are not where a package
-    keeps them, this is an ordinary import.
+    ``__init__``, which imports every environment gymnax ships: its Pong imports seaborn and SciPy's statistics, which
+    nothing here needs, into every process that imports an environment. A later ``import gymnax`` finds the two
+    modules already loaded, so its classes and ours are the same classes. Where gymnax is imported already, or its
+    files are not where a package keeps them, this is an ordinary import.
     """
     names = [f"gymnax.environments.{name}" for name in _GYMNAX_BASE]
     spec = None if "gymnax" in sys.modules else importlib.util.find_spec("gymnax")  # finds, does not import
