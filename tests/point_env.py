@@ -9,9 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
-from gymnax.environments import environment, spaces
 
 import envs
+from envs.base import gymnax_base
+
+environment, spaces = gymnax_base()  # as the project's own environments: gymnax's base without its package import
 
 GOAL = 0.5  # the point moves by 0.1 * action per step; the reward is minus its distance to the goal
 
