@@ -42,18 +42,19 @@ def gymnax_base():
     modules already loaded, so its classes and ours are the same classes. Where gymnax is imported already, or its
     files are not where a package keeps them, this is an ordinary import.
     """
-    names = [f"gymnax.environments.{name}" for name in _GYMNAX_BASE]
+    names = {short: f"gymnax.environments.{short}" for short in _GYMNAX_BASE}
+    if all(name in sys.modules for name in names.values()):  # every call after the first, or gymnax imported whole
+        return tuple(sys.modules[name] for name in names.values())
     spec = None if "gymnax" in sys.modules else importlib.util.find_spec("gymnax")  # finds, does not import
     folder = spec and spec.submodule_search_locations and Path(spec.submodule_search_locations[0]) / "environments"
-    if not folder or not all((folder / f"{name}.py").is_file() for name in _GYMNAX_BASE):
+    if not folder or not all((folder / f"{short}.py").is_file() for short in names):
         from gymnax.environments import environment, spaces
 
         return environment, spaces
-    if not all(name in sys.modules for name in names):  # the first call: the next ones find them loaded
-        sys.meta_path.insert(0, _BindOnImport())
-    for name in names:
+    sys.meta_path.insert(0, _BindOnImport())
+    for short, name in names.items():
         if name not in sys.modules:
-            module_spec = importlib.util.spec_from_file_location(name, folder / f"{name.rsplit('.', 1)[1]}.py")
+            module_spec = importlib.util.spec_from_file_location(name, folder / f"{short}.py")
             module = importlib.util.module_from_spec(module_spec)
             sys.modules[name] = module
             try:
@@ -61,7 +62,7 @@ def gymnax_base():
             except BaseException:
                 del sys.modules[name]
                 raise
-    return tuple(sys.modules[name] for name in names)
+    return tuple(sys.modules[name] for name in names.values())
 
 
 class _BindOnImport(importlib.abc.MetaPathFinder):
