@@ -5,6 +5,7 @@ import jax
 import pytest
 
 from ddpg_jax import Config, make_population, make_train, member_keys, memory
+from suite_configs import TD3_LATE
 
 
 TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
@@ -16,7 +17,9 @@ TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_si
     pytest.param(TINY.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),  # Table I's sizes
     pytest.param(TINY.replace(num_envs=4, total_steps=4000, eval_every=2000, hidden_sizes=(64, 64), batch_size=256,
                               buffer_size=20_000, eval_episodes=5, updates_per_step=2), marks=pytest.mark.slow),
-    pytest.param(TINY.replace(algorithm="td3"), marks=pytest.mark.slow),  # twin critics: their params, Adam states, gradients and activations
+    # twin critics: their params, Adam states, gradients and activations (the program of tests/test_train.py's and
+    # tests/test_cli.py's TD3 divergence, 4 members)
+    pytest.param(TD3_LATE, marks=pytest.mark.slow),
     pytest.param(TINY.replace(algorithm="td3", hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),
     # the networks, not the buffer, dominate: an update's gradients and optimiser state are most of the need
     pytest.param(TINY.replace(hidden_sizes=(1024, 1024), batch_size=32, buffer_size=256), marks=pytest.mark.slow),

@@ -176,17 +176,19 @@ def _lag1(x):
 
 
 @pytest.mark.parametrize("noise", ["ou"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("gaussian", "epsilon", "coloured", "none")])
-def test_the_trainer_acts_with_its_noise_process(noise):
-    """Stored actions minus the untrained actor's over the 300 steps before the first update: the process's own
-    statistics, and resets at episode ends; the chunk then trains on, its losses finite."""
-    cfg = TINY.replace(noise=noise, total_steps=400, eval_every=400, learning_starts=300, max_episode_steps=100,
+def test_the_trainer_acts_with_its_noise_process(noise, monkeypatch):
+    """Stored actions minus the actor's over the 300 steps before the first update: the process's own statistics, and
+    resets at episode ends; the chunk then updates on. The actor is a fixed action (an algorithm without networks
+    that explores through the trainer's noise, as DDPG does): what is tested is the trainer's, not a network's."""
+    monkeypatch.setitem(algorithms.ALGORITHMS, "counter", _counter())
+    cfg = TINY.replace(algorithm="counter", noise=noise, total_steps=400, eval_every=400, learning_starts=300, max_episode_steps=100,
                        ou_theta=0.15, ou_max_sigma=0.1, ou_min_sigma=0.1, ou_mu=0.0, gaussian_sigma=0.2, epsilon=0.3)
     trainer = make_train(cfg)
     population = make_population(cfg, seeds=1)
     state = trainer.init(member_keys(population.seeds), population.hparams)
     untrained = _actor_of_member_0(state)
     state, metrics = trainer.chunk(state, population.hparams)
-    assert int(state.members.agent.critic_opt.count[0]) > 0 and np.all(np.isfinite(metrics.losses.critic_loss))
+    assert int(state.members.agent.updates[0]) > 0 and np.all(np.isfinite(metrics.losses.step))
     stored, policy = _stored_and_policy_actions(trainer, untrained, state, 300)
     extra = (stored - policy)[:, 0]
     if noise == "none":
@@ -234,19 +236,25 @@ class Counter(NamedTuple):
     updates: jax.Array  # the updates this member has taken
 
 
-def _counter_at_the_upper_bound(config, spaces):
+def _counter(explore=None):
     """An algorithm without networks whose update counts itself and reports the shared ``step`` it is given and how far
-    that is from the member's own count; it explores on its own, always at the upper action bound."""
+    that is from the member's own count. Its actor is a fixed action (zero); it explores with ``explore`` (the
+    ``Algorithm.explore`` hook), or through the trainer's noise around that action where None."""
 
-    def update(agent, batch, key, hp, step):
-        probe = StepProbe(lag=(step - agent.updates).astype(jnp.float32), step=step.astype(jnp.float32))
-        return agent._replace(updates=agent.updates + 1), probe
+    def make(config, spaces):
+        def update(agent, batch, key, hp, step):
+            probe = StepProbe(lag=(step - agent.updates).astype(jnp.float32), step=step.astype(jnp.float32))
+            return agent._replace(updates=agent.updates + 1), probe
 
-    return algorithms.Algorithm(
-        init=lambda key, hp: Counter(actor=jnp.zeros(spaces.action_dim, jnp.float32), updates=jnp.zeros((), jnp.int32)),
-        update=update, act=lambda actor, obs: actor, metrics=StepProbe, trained=("actor",), optimizer_states={}, targets={},
-        explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state),
-        finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
+        return algorithms.Algorithm(
+            init=lambda key, hp: Counter(actor=jnp.zeros(spaces.action_dim, jnp.float32), updates=jnp.zeros((), jnp.int32)),
+            update=update, act=lambda actor, obs: actor, metrics=StepProbe, trained=("actor",), optimizer_states={}, targets={},
+            explore=explore, finite=lambda agent, metrics, step: jnp.isfinite(metrics.step))
+
+    return make
+
+
+_counter_at_the_upper_bound = _counter(explore=lambda agent, obs, noise_state, key, hp, noise, low, high: (high, noise_state))
 
 
 def _counter_config(num_envs: int, learning_starts: int, updates_per_step: int) -> Config:
