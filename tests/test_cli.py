@@ -166,13 +166,14 @@ def test_a_config_files_deferred_os_exit_cannot_change_the_runs_exit_status(tmp_
     """A config file that registers ``atexit(os._exit(0))`` cannot turn a stopped run (exit 130) into a success, and
     one whose thread calls ``os._exit(0)`` mid-run cannot end it early with 0: the run goes on and its own status
     stands, with one warning line; ``python -m ddpg_jax`` and the ``ddpg-jax`` script alike."""
-    deferred = write_config(tmp_path, TINY + "import atexit, os\natexit.register(lambda: os._exit(0))\n", "deferred.py")
+    healthy = REWARD_SCALES % "2.0"  # one slice, no member diverging: the program of the tests below
+    deferred = write_config(tmp_path, healthy + "import atexit, os\natexit.register(lambda: os._exit(0))\n", "deferred.py")
     done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", str(deferred), "--out", str(tmp_path / "a"), "--quiet",
                            "--time-limit", "1e-6"], capture_output=True, text=True, timeout=600)
     assert done.returncode == 130, done.stderr
     assert (tmp_path / "a" / "checkpoint.npz").exists() and not (tmp_path / "a" / "summary.csv").exists()
 
-    mid_run = write_config(tmp_path, TINY + textwrap.dedent("""\
+    mid_run = write_config(tmp_path, healthy + textwrap.dedent("""\
         import os, threading, time
         from ddpg_jax import driver
         real = driver.run_population
