@@ -160,8 +160,8 @@ def auto_choice(device=None, chain=None, frame_skip: int = 4) -> tuple[str, str]
     import warnings
 
     if choice[0] == "closed_form":
-        warnings.warn(f"Swimmer physics='auto' on {kind}: {choice[1]}, which is launch-bound on a GPU (about 18 ms per env "
-                      "step, benchmarks/RESULTS.md): install ddpg-jax[warp] for MuJoCo Warp, or train on the CPU with "
+        warnings.warn(f"Swimmer physics='auto' on {kind}: {choice[1]}, which is launch-bound on a GPU (its step "
+                      "times: docs/swimmer-physics.md): install ddpg-jax[warp] for MuJoCo Warp, or train on the CPU with "
                       "JAX_PLATFORMS=cpu", PhysicsFallbackWarning, stacklevel=4)
     elif choice[0] == "mjx_warp" and probed:  # the kernel should have run here: say why it did not
         warnings.warn(f"Swimmer physics='auto' on {kind}: {choice[1]}", PhysicsFallbackWarning, stacklevel=4)

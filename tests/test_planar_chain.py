@@ -631,7 +631,8 @@ def test_auto_on_a_gpu_is_the_kernel_where_it_runs_else_mujoco_warp_else_the_xla
         assert all("CompilationError: ptxas" in m for m in messages)
     else:
         assert physics == "closed_form" and len(messages) == 1 and "XLA closed form runs instead" in reason
-        assert "ddpg-jax[warp]" in messages[0] and "JAX_PLATFORMS=cpu" in messages[0] and "18 ms" in messages[0]
+        assert "ddpg-jax[warp]" in messages[0] and "JAX_PLATFORMS=cpu" in messages[0] and "launch-bound" in messages[0]
+        assert "docs/swimmer-physics.md" in messages[0]  # where its step times are
         assert ("capability 7.5" in messages[0]) == (gpu == "7.5")
 
 

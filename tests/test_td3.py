@@ -149,9 +149,9 @@ def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_populat
 def test_td3_learns_mountain_car():
     """TD3 learns MountainCarContinuous in DDPG's test budget (20k steps), if later than DDPG.
 
-    Untrained or broken agents score about -0 to -100 and never reach the flag; these 8 seeds
-    have 4 solving (deterministic eval return >= 90) and 5 reaching the flag in every eval
-    episode at 20k steps (6 and 6 at 25k, TD3's delayed actor learns later than DDPG)."""
+    Untrained or broken agents score about -0 to -100 and never reach the flag. Of 8 seeds, at least 3 must solve
+    (deterministic eval return >= 90) and 4 reach the flag in every eval episode: fewer than DDPG's test asks, since
+    TD3's delayed actor learns later."""
     cfg = Config(algorithm="td3", total_steps=20_000, eval_every=5_000, hidden_sizes=(64, 64), eval_episodes=3)
     pop = make_population(cfg, seeds=8)
     _, metrics = make_train(cfg).train(member_keys(pop.seeds), pop.hparams)
