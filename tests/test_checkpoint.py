@@ -9,16 +9,13 @@ import pytest
 
 from ddpg_jax import checkpoint as ckpt
 from ddpg_jax import driver, records, resume, slicing
-from ddpg_jax.config import Config
 from ddpg_jax.population import make_population
 from ddpg_jax.train import make_train
+from suite_configs import RUN
 
 
 # 8 members in slices of 3 (the last padded), 3 chunks each: 9 chunks in all.
-CONFIG = Config(
-    total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
-    max_episode_steps=200, eval_episodes=2, members_per_slice=3,
-)
+CONFIG = RUN.replace(members_per_slice=3)
 SWEEP = {"ou_max_sigma": [0.3, 0.6], "critic_lr": [1e-3, 3e-3]}
 
 

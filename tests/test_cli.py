@@ -25,7 +25,7 @@ from ddpg_jax.train import make_train
 
 import suite_configs
 
-# See test_checkpoint.py: one compile of the tiny config per machine, shared by all modules.
+# tests/suite_configs.py's RUN in slices of 3, as tests/test_checkpoint.py runs it: one compile for both.
 
 TINY = """\
 from ddpg_jax import Config
@@ -445,6 +445,10 @@ def test_bad_resume(tmp_path, capsys):
     (tmp_path / "config.json").write_text("{not json")
     fails(["--resume", tmp_path], capsys, "is not a readable run config")
     fails(["--resume", tmp_path, "--set", "tau=0.1"], capsys, "drop --set")
+
+
+def test_the_tiny_config_file_is_the_suites_run_in_slices_of_3(tmp_path):
+    assert config_file.load_config_file(write_config(tmp_path)).config == suite_configs.RUN.replace(members_per_slice=3)
 
 
 def test_a_config_file_named_with_spaces_or_unicode_names_its_run_portably(tmp_path):

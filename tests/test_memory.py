@@ -4,25 +4,23 @@
 import jax
 import pytest
 
-from ddpg_jax import Config, make_population, make_train, member_keys, memory
-from suite_configs import TD3_LATE
+from ddpg_jax import make_population, make_train, member_keys, memory
+from suite_configs import RUN, TD3_LATE
 
 
-TINY = Config(total_steps=3000, eval_every=1000, hidden_sizes=(16, 16), batch_size=32, buffer_size=2000,
-              max_episode_steps=200, eval_episodes=2)
 
 
 @pytest.mark.parametrize("config", [
-    pytest.param(TINY, marks=pytest.mark.slow),  # the quick tier checks the plan from an estimate (below), not the compile
-    pytest.param(TINY.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),  # Table I's sizes
-    pytest.param(TINY.replace(num_envs=4, total_steps=4000, eval_every=2000, hidden_sizes=(64, 64), batch_size=256,
+    pytest.param(RUN, marks=pytest.mark.slow),  # the quick tier checks the plan from an estimate (below), not the compile
+    pytest.param(RUN.replace(hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),  # Table I's sizes
+    pytest.param(RUN.replace(num_envs=4, total_steps=4000, eval_every=2000, hidden_sizes=(64, 64), batch_size=256,
                               buffer_size=20_000, eval_episodes=5, updates_per_step=2), marks=pytest.mark.slow),
     # twin critics: their params, Adam states, gradients and activations (the program of tests/test_train.py's and
     # tests/test_cli.py's TD3 divergence, 4 members)
     pytest.param(TD3_LATE, marks=pytest.mark.slow),
-    pytest.param(TINY.replace(algorithm="td3", hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),
+    pytest.param(RUN.replace(algorithm="td3", hidden_sizes=(256, 256), batch_size=128, buffer_size=50_000), marks=pytest.mark.slow),
     # the networks, not the buffer, dominate: an update's gradients and optimiser state are most of the need
-    pytest.param(TINY.replace(hidden_sizes=(1024, 1024), batch_size=32, buffer_size=256), marks=pytest.mark.slow),
+    pytest.param(RUN.replace(hidden_sizes=(1024, 1024), batch_size=32, buffer_size=256), marks=pytest.mark.slow),
 ], ids=["tiny", "table-I-sizes", "4-envs-2-updates", "td3-tiny", "td3-table-I-sizes", "networks-dominate"])
 def test_the_estimate_covers_what_the_compiled_chunk_needs(config):
     """XLA's memory analysis of the compiled chunk (arguments + outputs - donated + temporaries), per member of 4.
@@ -45,9 +43,9 @@ def test_the_estimate_covers_what_the_compiled_chunk_needs(config):
 def test_td3s_estimate_counts_its_second_critic():
     """From shapes alone: TD3's second critic adds its params, its target and its two Adam moments to the state,
     and its gradients, Adam updates and activations to the temporaries."""
-    ddpg, td3 = (memory.member_estimate(make_train(TINY.replace(algorithm=a))) for a in ("ddpg", "td3"))
-    trainer = make_train(TINY)
-    population = make_population(TINY, seeds=1)
+    ddpg, td3 = (memory.member_estimate(make_train(RUN.replace(algorithm=a))) for a in ("ddpg", "td3"))
+    trainer = make_train(RUN)
+    population = make_population(RUN, seeds=1)
     critic = memory.nbytes(jax.eval_shape(trainer.init, member_keys(population.seeds), population.hparams).members.agent.critic)
     assert 4 * critic <= td3.state - ddpg.state <= 4 * critic + 16  # + TD3's update counter
     assert td3.temporaries - ddpg.temporaries >= 3 * critic
