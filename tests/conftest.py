@@ -10,20 +10,21 @@ command-line process a test starts (``JAX_COMPILATION_CACHE_DIR`` is exported to
 each program compiles once per machine, not once per module or process: every program, not only
 those that take JAX's default second to compile, since many processes compile the same small ones.
 
-The test processes lower the CPU's threefry hash unrolled, as JAX does on GPUs, instead of as a
-five-step loop: the same integer arithmetic, so the same bits (``tests/test_conftest.py`` checks
-both), and XLA's CPU backend compiles a trainer's ``init``, which draws every network's parameters,
-in about half the time.
+The test processes, and every Python process they start, lower the CPU's threefry hash unrolled, as
+JAX does on GPUs, instead of as a five-step loop: the same bits, in less compile time
+(``tests/startup/sitecustomize.py`` says how, ``tests/test_conftest.py`` checks it).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import tempfile
 from pathlib import Path
 
 import jax
 
+STARTUP = Path(__file__).parent / "startup"  # first on the PYTHONPATH of the processes the tests start
 XLA_CACHE = Path(os.environ.get("JAX_COMPILATION_CACHE_DIR") or Path(tempfile.gettempdir()) / "ddpg_jax_test_xla_cache")
 
 
@@ -36,21 +37,26 @@ def pytest_configure(config):
     os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0"
     jax.config.update("jax_compilation_cache_dir", str(XLA_CACHE))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != STARTUP.resolve()]
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(STARTUP), *paths])  # the processes the tests start
     unroll_threefry_on_the_cpu()
 
 
-def unroll_threefry_on_the_cpu() -> bool:
-    """JAX's GPU lowering of threefry for the CPU too (its private module: where it has moved, nothing changes)."""
-    try:
-        from jax._src.interpreters import mlir
-        from jax._src.random import threefry2x32
-    except ImportError:
-        return False
-    rule = getattr(threefry2x32, "_threefry2x32_lowering_rule", None)
-    if rule is None:
-        return False
-    mlir.register_lowering(threefry2x32.threefry2x32_p, rule, platform="cpu")
-    return True
+def _load_startup():
+    spec = importlib.util.spec_from_file_location("suite_startup", STARTUP / "sitecustomize.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+unroll_threefry_on_the_cpu = _load_startup().unroll_threefry_on_the_cpu
+
+
+def without_startup(env: dict) -> dict:
+    """``env`` for a process that starts as a user's would: without the suite's start-up on its ``PYTHONPATH``."""
+    env = dict(env)
+    paths = [p for p in env.pop("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != STARTUP.resolve()]
+    return {**env, "PYTHONPATH": os.pathsep.join(paths)} if paths else env
 
 
 def pytest_collection_modifyitems(config, items):

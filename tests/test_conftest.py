@@ -1,4 +1,5 @@
-"""The suite's own set-up (``tests/conftest.py``): what it changes in the test processes changes no result."""
+"""The suite's own set-up (``tests/conftest.py``, ``tests/startup/``): what it changes in the test processes, and in
+the processes they start, changes no result."""
 
 import os
 import subprocess
@@ -6,27 +7,37 @@ import sys
 
 import jax
 import pytest
-from conftest import unroll_threefry_on_the_cpu
+from conftest import unroll_threefry_on_the_cpu, without_startup
 
 DRAWS = """
 import jax, numpy as np
 key = jax.random.fold_in(jax.random.key(7), 3)
 keys = jax.random.split(key, 5)
 draws = jax.jit(jax.vmap(lambda k: (jax.random.normal(k, (64,)), jax.random.uniform(k, (3, 3)), jax.random.bits(k, (8,)))))(keys)
-print(b"".join(np.asarray(x).tobytes() for x in (jax.random.key_data(keys), *draws)).hex())
+loops = jax.jit(lambda k: jax.random.bits(k, (8,))).lower(jax.random.key(0)).as_text().count("while")
+print(loops, b"".join(np.asarray(x).tobytes() for x in (jax.random.key_data(keys), *draws)).hex())
 """
 
 
+def _draws_in_a_new_process(env: dict) -> tuple[int, str]:
+    done = subprocess.run([sys.executable, "-c", DRAWS], env={**env, "JAX_PLATFORMS": "cpu"}, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    loops, bits = done.stdout.split()
+    return int(loops), bits
+
+
 def test_the_suites_unrolled_threefry_draws_the_bits_of_jaxs_own_cpu_lowering():
-    """In the test processes the CPU's threefry has no loop (conftest lowers it unrolled); its keys, splits and draws
-    are those of a plain process, where JAX lowers it as a loop."""
+    """In the test processes and in the processes they start, the CPU's threefry has no loop; their keys, splits and
+    draws are those of a process started as a user's, where JAX lowers it as a loop."""
     hlo = jax.jit(lambda k: jax.random.bits(k, (8,))).lower(jax.random.key(0)).as_text()
     if "while" in hlo and not unroll_threefry_on_the_cpu():
         pytest.skip("this jax keeps threefry's lowering elsewhere: the suite runs JAX's own")
-    assert "while" not in hlo  # conftest's lowering is the one in use
-    plain = subprocess.run([sys.executable, "-c", DRAWS], env=dict(os.environ, JAX_PLATFORMS="cpu"), capture_output=True,
-                           text=True, timeout=120)
-    assert plain.returncode == 0, plain.stderr[-2000:]
     namespace = {}
     exec(DRAWS.replace("print(", "result = ("), namespace)
-    assert namespace["result"] == plain.stdout.strip()
+    here_loops, here = namespace["result"]
+    started_loops, started = _draws_in_a_new_process(dict(os.environ))
+    plain_loops, plain = _draws_in_a_new_process(without_startup(os.environ))
+    assert (here_loops, started_loops) == (0, 0)  # the unrolled lowering is the one in use, here and in a child
+    assert plain_loops > 0  # a user's process: JAX's own lowering
+    assert here == started == plain
