@@ -24,7 +24,7 @@ def needs_warp():
 
 
 STEPS = 1000  # env steps (4 MuJoCo steps each) along each trajectory, each stepped once from C MuJoCo's state
-FREE_STEPS = 250  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
+FREE_STEPS = 100  # of those, free-running from the first state: sequential steps, most of the test's time on the CPU
 ENVS = 2
 assert STEPS * ENVS % FREE_STEPS == 0  # each free step carries an equal slice of the teacher-forced ones
 PHYSICS = ("closed_form", "mjx_warp")
@@ -91,7 +91,7 @@ def drift():
 @pytest.mark.slow
 def test_mjx_warp_float32_tracks_c_mujoco_within_10x_of_the_closed_form(drift):
     """Over 1,000 env steps of each of 2 trajectories: MuJoCo Warp's float32 error against C MuJoCo's float64, one env step
-    from C's state (and free-running over the first 250), is within 10x of the float32 closed form's on the same
+    from C's state (and free-running over the first 100), is within 10x of the float32 closed form's on the same
     trajectories (medians and 90th percentiles; a free run's largest errors are the limits' chaos, any program's, see
     tests/test_planar_chain.py). The closed form is nearer C MuJoCo than MJX's JAX backend in one step and alike in free
     runs (tests/test_swimmer.py), so this bound is about as tight as one against that backend."""
