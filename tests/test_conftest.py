@@ -7,7 +7,7 @@ import sys
 
 import jax
 import pytest
-from conftest import unroll_threefry_on_the_cpu, without_startup
+from conftest import SUITE_XLA_FLAGS, as_a_user_would, unroll_threefry_on_the_cpu
 
 DRAWS = """
 import jax, numpy as np
@@ -27,9 +27,12 @@ def _draws_in_a_new_process(env: dict) -> tuple[int, str]:
     return int(loops), bits
 
 
-def test_the_suites_unrolled_threefry_draws_the_bits_of_jaxs_own_cpu_lowering():
+def test_the_suites_unrolled_threefry_draws_the_bits_of_jaxs_own_cpu_lowering(request):
     """In the test processes and in the processes they start, the CPU's threefry has no loop; their keys, splits and
-    draws are those of a process started as a user's, where JAX lowers it as a loop."""
+    draws are those of a process started as a user's, where JAX lowers it as a loop (and XLA has its default flags)."""
+    if request.config.getoption("--xla-defaults"):
+        pytest.skip("--xla-defaults: the suite compiles as a user's process does")
+    assert SUITE_XLA_FLAGS in os.environ["XLA_FLAGS"]  # this process's children compile as this one does
     hlo = jax.jit(lambda k: jax.random.bits(k, (8,))).lower(jax.random.key(0)).as_text()
     if "while" in hlo and not unroll_threefry_on_the_cpu():
         pytest.skip("this jax keeps threefry's lowering elsewhere: the suite runs JAX's own")
@@ -37,7 +40,7 @@ def test_the_suites_unrolled_threefry_draws_the_bits_of_jaxs_own_cpu_lowering():
     exec(DRAWS.replace("print(", "result = ("), namespace)
     here_loops, here = namespace["result"]
     started_loops, started = _draws_in_a_new_process(dict(os.environ))
-    plain_loops, plain = _draws_in_a_new_process(without_startup(os.environ))
+    plain_loops, plain = _draws_in_a_new_process(as_a_user_would(os.environ))
     assert (here_loops, started_loops) == (0, 0)  # the unrolled lowering is the one in use, here and in a child
     assert plain_loops > 0  # a user's process: JAX's own lowering
     assert here == started == plain

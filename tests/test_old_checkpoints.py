@@ -21,6 +21,7 @@ import functools
 import hashlib
 import importlib.metadata
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -29,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+from conftest import as_a_user_would
 
 from ddpg_jax.config import SWEEPABLE_FIELDS, Config
 
@@ -86,7 +89,7 @@ def test_a_checkpoint_of_the_earlier_layout_resumes_to_that_version_s_uninterrup
     run = tmp_path / name
     shutil.copytree(DATA / name, run, ignore=shutil.ignore_patterns("expected"))
     done = subprocess.run([sys.executable, "-m", "ddpg_jax.run", "--resume", str(run), "--quiet", "--no-compile-cache"],
-                          capture_output=True, text=True)
+                          env=as_a_user_would(os.environ), capture_output=True, text=True)  # started as a user's
     assert done.returncode == 0, done.stderr[-3000:]
     expected_dir = DATA / name / "expected"
     same_jax = _written_with(DATA / name)["jax"] == importlib.metadata.version("jax")

@@ -13,6 +13,7 @@ import sys
 import textwrap
 
 import pytest
+from conftest import xla_flags
 
 POPULATION = textwrap.dedent(
     """
@@ -60,7 +61,7 @@ SCRIPT = POPULATION + textwrap.dedent(
 
 
 def _run() -> dict:
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=xla_flags("--xla_force_host_platform_device_count=4"), JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -105,7 +106,7 @@ RESUME_SCRIPT = POPULATION + textwrap.dedent(
 
 
 def _run_resume(mode: str, ckpt_dir: str, devices: int) -> dict:
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=xla_flags(f"--xla_force_host_platform_device_count={devices}"), JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", RESUME_SCRIPT, mode, ckpt_dir], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -185,7 +186,7 @@ PBT_SCRIPT = POPULATION + textwrap.dedent(
 def test_pbt_copies_members_across_devices():
     """On a population sharded over 4 devices, a copy moves a member's whole state from another device's member and
     leaves every other member as it was, the state still spread over the 4; a PBT run there makes its copies."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS=xla_flags("--xla_force_host_platform_device_count=4"), JAX_PLATFORMS="cpu")
     out = subprocess.run([sys.executable, "-c", PBT_SCRIPT], env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])

@@ -1,7 +1,7 @@
 """Run by Python at the start of every process the test suite starts (``tests/conftest.py`` puts this folder first on
 their ``PYTHONPATH``), and loaded by ``conftest.py`` for the test processes themselves: once ``jax`` is imported, the
 CPU's threefry hash is lowered unrolled, as JAX lowers it on GPUs, instead of as a five-step loop. It is the same
-integer arithmetic, so the same bits (``tests/test_conftest.py`` checks both), and XLA's CPU backend compiles a
+integer arithmetic, so the same random bits (``tests/test_conftest.py`` checks them), and XLA's CPU backend compiles a
 trainer's ``init``, which draws every network's parameters, in about half the time. jax is not imported here: a
 process imports it when it would anyway, after setting what it reads at import."""
 
