@@ -29,6 +29,7 @@ FLAGS = [
     "--xla_backend_optimization_level=0",
     "--xla_llvm_disable_expensive_passes=true",
     "--xla_cpu_enable_fast_min_max=false",
+    "--xla_cpu_use_fusion_emitters=false",  # the test suite's (tests/conftest.py)
 ]
 
 

@@ -125,7 +125,9 @@ def test_the_smoothing_noise_reaches_the_target():
 @pytest.mark.slow
 def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_population_vmap():
     """With an unbatched ``step`` the vmapped update keeps its ``cond`` (the actor's step runs only on its turn);
-    a per-member counter as the phase makes it a select that computes both sides. Both give the same numbers."""
+    a per-member counter as the phase makes it a select that computes both sides. Both give the same numbers, to float
+    rounding: they are two programs, whose arithmetic XLA may order differently (an actor step taken out of turn, or
+    missed, would be far off)."""
     cfg = Config(algorithm="td3", hidden_sizes=(8, 8))
     alg = td3.make(cfg, algorithms.Spaces(obs_dim=1, action_dim=1, low=(-1.0,), high=(1.0,)))
     members = 3
@@ -141,7 +143,7 @@ def test_the_actor_phase_from_the_shared_step_is_a_real_branch_under_the_populat
     for step in range(4):  # critics only, then the actor too, twice
         a, metrics_a = jax.jit(shared)(a, batches, keys, hp, jnp.int32(step))
         b, metrics_b = jax.jit(per_member)(b, batches, keys, hp, jnp.full(members, step, jnp.int32))
-        jax.tree.map(np.testing.assert_array_equal, (a, metrics_a), (b, metrics_b))
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), (a, metrics_a), (b, metrics_b))
     assert np.all(np.asarray(a.actor_opt.count) == 2) and np.all(np.asarray(a.updates) == 4)
 
 
