@@ -4,9 +4,10 @@ Each flag setting runs in its own process (XLA reads ``XLA_FLAGS`` once, at star
 cache, on the test suite's small MountainCar configuration: ``init`` and one ``chunk`` are lowered,
 compiled and run, and the digest of their outputs says whether the flag changed any bit.
 
-    python benchmarks/compile_time.py [--repeats 2] [--flag= --flag=--xla_backend_optimization_level=1 ...]
+    python benchmarks/compile_time.py [--repeats 2] [--flag= --flag=--xla_backend_optimization_level=1 ...] [--suite-threefry]
 
-(``--flag=`` is XLA's defaults; the ``=`` form lets a value start with ``--``.)
+(``--flag=`` is XLA's defaults; the ``=`` form lets a value start with ``--``. ``--suite-threefry`` lowers the CPU's
+threefry unrolled in every process, as the test suite's processes do: ``tests/startup/sitecustomize.py``.)
 """
 
 from __future__ import annotations
@@ -63,16 +64,21 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flag", action="append", dest="flags", help="an XLA_FLAGS setting to compare, once per row group (default: FLAGS)")
     parser.add_argument("--repeats", type=int, default=2, help="processes per setting")
+    parser.add_argument("--suite-threefry", action="store_true", help="the CPU's threefry unrolled, as in the test suite")
     args = parser.parse_args(argv)
     args.flags = FLAGS if args.flags is None else args.flags
     if os.environ.get("COMPILE_TIME_CHILD"):
         print(json.dumps(measure()))
         return
-    header("compile time of a small trainer (no compile cache; one process per row)")
+    header("compile time of a small trainer (no compile cache; one process per row"
+           + ("; threefry unrolled, as in the test suite)" if args.suite_threefry else ")"))
     rows = []
     for flags in args.flags:
         for _ in range(args.repeats):
             env = dict(os.environ, XLA_FLAGS=flags, JAX_ENABLE_COMPILATION_CACHE="0", COMPILE_TIME_CHILD="1")
+            if args.suite_threefry:
+                startup = Path(__file__).resolve().parents[1] / "tests" / "startup"
+                env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(startup), os.environ.get("PYTHONPATH")]))
             done = subprocess.run([sys.executable, __file__], env=env, capture_output=True, text=True, check=True)
             rows.append({"XLA_FLAGS": flags or "(defaults)", **json.loads(done.stdout.strip().splitlines()[-1])})
     print_table(rows)
