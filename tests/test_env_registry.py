@@ -174,7 +174,7 @@ BY_MODULE = "import point_env_registered  # registers Point-v0\n" + CONFIG
 
 def _cli(*argv, cwd) -> subprocess.CompletedProcess:
     """A command in a new process, as a user runs it: nothing registered but what the run itself brings back."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(TESTS.parent), str(TESTS), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(TESTS.parent), str(TESTS), os.environ.get("PYTHONPATH")]))}
     return subprocess.run([sys.executable, "-m", *argv], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
