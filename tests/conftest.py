@@ -54,8 +54,7 @@ def pytest_configure(config):
         return
     if SUITE_XLA_FLAGS not in os.environ.get("XLA_FLAGS", "") and _xla_accepts(SUITE_XLA_FLAGS):
         os.environ["XLA_FLAGS"] = xla_flags(SUITE_XLA_FLAGS)  # before this process's backend starts; its children too
-    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != STARTUP.resolve()]
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(STARTUP), *paths])  # the processes the tests start
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(STARTUP), *_paths_but_startup(os.environ)])  # the processes the tests start
     unroll_threefry_on_the_cpu()
 
 
@@ -81,13 +80,21 @@ def xla_flags(*extra: str) -> str:
     return " ".join([*os.environ.get("XLA_FLAGS", "").split(), *extra])
 
 
+def _paths_but_startup(env) -> list[str]:
+    """``env``'s ``PYTHONPATH`` entries, without the suite's start-up folder."""
+    return [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != STARTUP.resolve()]
+
+
 def as_a_user_would(env: dict) -> dict:
     """``env`` for a process that starts as a user's would: without the suite's start-up on its ``PYTHONPATH`` or its
     XLA flags."""
-    env = dict(env)
-    paths = [p for p in env.pop("PYTHONPATH", "").split(os.pathsep) if p and Path(p).resolve() != STARTUP.resolve()]
-    flags = [f for f in env.pop("XLA_FLAGS", "").split() if f != SUITE_XLA_FLAGS]
-    return {**env, **({"PYTHONPATH": os.pathsep.join(paths)} if paths else {}), **({"XLA_FLAGS": " ".join(flags)} if flags else {})}
+    paths, flags = _paths_but_startup(env), [f for f in env.get("XLA_FLAGS", "").split() if f != SUITE_XLA_FLAGS]
+    env = {k: v for k, v in env.items() if k not in ("PYTHONPATH", "XLA_FLAGS")}
+    if paths:
+        env["PYTHONPATH"] = os.pathsep.join(paths)
+    if flags:
+        env["XLA_FLAGS"] = " ".join(flags)
+    return env
 
 
 def pytest_collection_modifyitems(config, items):
